@@ -1,0 +1,206 @@
+"""Tests for darc-numpy. Run with `python test_darc.py` (or `pytest test_darc.py`)."""
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+import pytest
+
+import reacher2d as r2d
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+# The obstacle layout of the obstacle task: it lies across the direct path from the home pose
+# to many targets in the upper half of the workspace.
+OBSTACLE = r2d.Obstacle((0.15, 0.05), 0.02)
+
+
+# ---------------------------------------------------------------------------------------
+# reacher2d.py
+# ---------------------------------------------------------------------------------------
+def rk4_reference(env, q0, qdot0, actions, fine=200):
+    """Integrate the analytic 2-link equations of motion M(q) qdd + C(q, qd) + c qd = tau with a
+    fine RK4, using the masses, inertias and damping of env's pymunk bodies."""
+    b1, b2 = env.links
+    m1, m2, i1, i2 = b1.mass, b2.mass, b1.moment, b2.moment
+    lc1, lc2, l1 = b1.center_of_gravity.x, b2.center_of_gravity.x, r2d.L1
+    damping = env.damping
+
+    def f(s, tau):
+        q2, qd1, qd2 = s[1], s[2], s[3]
+        m11 = i1 + i2 + m1 * lc1 ** 2 + m2 * (l1 ** 2 + lc2 ** 2 + 2 * l1 * lc2 * np.cos(q2))
+        m12 = i2 + m2 * (lc2 ** 2 + l1 * lc2 * np.cos(q2))
+        m22 = i2 + m2 * lc2 ** 2
+        h = m2 * l1 * lc2 * np.sin(q2)
+        coriolis = np.array([-h * (2 * qd1 * qd2 + qd2 ** 2), h * qd1 ** 2])
+        qdd = np.linalg.solve([[m11, m12], [m12, m22]], tau - coriolis - damping * s[2:])
+        return np.concatenate([s[2:], qdd])
+
+    s, h, tips = np.concatenate([q0, qdot0]), env.dt / fine, []
+    for a in actions:
+        tau = r2d.GEAR * np.clip(a, -1, 1)
+        for _ in range(fine):
+            k1 = f(s, tau)
+            k2 = f(s + h / 2 * k1, tau)
+            k3 = f(s + h / 2 * k2, tau)
+            k4 = f(s + h * k3, tau)
+            s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        tips.append(r2d.forward_kinematics(s[:2]))
+    return np.array(tips)
+
+
+def test_pymunk_matches_analytic_equations_of_motion():
+    target = (-0.05, 0.15)
+    actions = r2d.collect_demonstrations([target], 50)[0]["trajectory"][:, 2:]
+    env = r2d.Reacher2D()
+    env.reset(options={"target": target})
+    tips = np.array([env.step(a)[0][10:] for a in actions])
+    ref = rk4_reference(env, np.array(r2d.HOME_Q), np.zeros(2), actions)
+    assert np.max(np.linalg.norm(tips - ref, axis=1)) < 0.005
+
+
+def _energy_and_momentum(env):
+    ke, lz = 0.0, 0.0
+    for b in env.links:
+        p, v = b.local_to_world(b.center_of_gravity), b.velocity
+        ke += 0.5 * b.mass * v.dot(v) + 0.5 * b.moment * b.angular_velocity ** 2
+        lz += b.mass * (p.x * v.y - p.y * v.x) + b.moment * b.angular_velocity
+    return ke, lz
+
+
+def test_energy_and_momentum_conserved_without_damping_or_torque():
+    env = r2d.Reacher2D(damping=0.0)
+    env.reset(options={"q": (0.3, 1.2), "qdot": (2.0, -3.0)})
+    ke0, l0 = _energy_and_momentum(env)
+    for _ in range(100):
+        env.step(np.zeros(2))
+    ke, lz = _energy_and_momentum(env)
+    assert abs(ke - ke0) / ke0 < 0.01
+    assert abs(lz - l0) / abs(l0) < 0.01
+
+
+def test_joint_constraints_hold_and_long_runs_stay_finite():
+    env, rng = r2d.Reacher2D(seed=0), np.random.default_rng(0)
+    env.reset(seed=0)
+    for _ in range(1000):
+        env.step(rng.uniform(-1, 1, 2))
+    assert np.linalg.norm(env.fingertip - r2d.forward_kinematics(env.q)) < 0.001
+    actions = rng.uniform(-1, 1, (100_000, 2))
+    top = 0.0
+    for a in actions:
+        obs = env.step(a)[0]
+        top = max(top, abs(obs[6]), abs(obs[7]))
+    assert np.all(np.isfinite(obs)) and top < 50.0      # no blow-up (torque/damping ~ 6 rad/s)
+    assert np.linalg.norm(env.fingertip - r2d.forward_kinematics(env.q)) < 0.001
+
+
+def test_positive_torque_turns_joints_counter_clockwise():
+    for joint in (0, 1):
+        env = r2d.Reacher2D()
+        env.reset(options={"q": (0.0, 1.0)})
+        a = np.zeros(2)
+        a[joint] = 1.0
+        q0 = env.q
+        for _ in range(3):
+            env.step(a)
+        assert env.q[joint] > q0[joint] + 0.01
+
+
+def test_pd_controller_reaches_random_targets():
+    targets = r2d.random_targets(200, np.random.default_rng(1), 0.02, 0.20)
+    demos = r2d.collect_demonstrations(targets, 50)
+    err = np.linalg.norm(np.array([d["trajectory"][-1, :2] for d in demos]) - targets, axis=1)
+    assert np.mean(err < 0.01) >= 0.99
+    d = demos[0]
+    assert d["context"].shape == (50, 2) and d["trajectory"].shape == (50, 4)
+    assert d["feedback"].shape == (50, 4)
+
+
+def test_pd_demonstrations_go_around_the_obstacle():
+    rng = np.random.default_rng(2)
+    targets = r2d.random_targets(600, rng, 0.03, 0.20)
+    targets = targets[targets[:, 1] > -0.05]
+    q = r2d.inverse_kinematics(targets)
+    # Targets outside the obstacle where the arm, resting on the target, clears it by 5 mm (a
+    # PD reach overshoots by a millimetre or so, so a goal that grazes the obstacle must collide).
+    targets = targets[r2d.obstacle_clearance(q, OBSTACLE) > 0.005][:200]
+    blocked = [len(r2d.plan_path(r2d.HOME_Q, g, OBSTACLE)) > 1
+               for g in r2d.inverse_kinematics(targets)]
+    assert np.mean(blocked) > 0.2      # the obstacle really is in the way of many reaches
+    demos = r2d.collect_demonstrations(targets, 100, obstacle=OBSTACLE)
+    err = np.linalg.norm(np.array([d["trajectory"][-1, :2] for d in demos]) - targets, axis=1)
+    assert np.mean(err < 0.01) >= 0.99
+    assert sum(int(d["collisions"].sum()) for d in demos) == 0
+
+
+def test_collision_flag_matches_segment_circle_geometry():
+    env, rng = r2d.Reacher2D(obstacle=OBSTACLE), np.random.default_rng(3)
+    hits = 0
+    for q in rng.uniform([-np.pi, -np.pi], [np.pi, np.pi], (500, 2)):
+        env.set_state(q, (0.0, 0.0))
+        clearance = float(r2d.obstacle_clearance(q, OBSTACLE))
+        if abs(clearance) < 1e-4:
+            continue      # too close to the boundary to call
+        assert env.in_collision() == (clearance < 0)
+        hits += clearance < 0
+    assert 10 < hits < 490
+
+
+def test_kinematics_round_trip():
+    q = np.random.default_rng(4).uniform([-np.pi, 0.1], [np.pi, 3.0], (100, 2))
+    p = r2d.forward_kinematics(q)
+    assert np.allclose(r2d.forward_kinematics(r2d.inverse_kinematics(p)), p, atol=1e-12)
+
+
+def test_reacher_same_seed_same_trajectory():
+    def run():
+        env, rng = r2d.Reacher2D(obstacle=OBSTACLE, seed=5), np.random.default_rng(5)
+        obs, _ = env.reset(seed=5)
+        out = [obs]
+        for _ in range(50):
+            out.append(env.step(rng.uniform(-1, 1, 2))[0])
+        return np.array(out)
+    assert np.array_equal(run(), run())
+
+
+def test_reacher_bad_input_raises():
+    env = r2d.Reacher2D()
+    env.reset()
+    with pytest.raises(ValueError, match="finite"):
+        env.step([np.nan, 0.0])
+    with pytest.raises(ValueError, match="shape"):
+        env.step([0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="unreachable"):
+        r2d.inverse_kinematics((0.5, 0.0))
+    with pytest.raises(ValueError, match="radius"):
+        r2d.Obstacle((0.1, 0.1), -0.02)
+    with pytest.raises(ValueError, match="target"):
+        env.reset(options={"target": (np.inf, 0.0)})
+
+
+def test_out_of_range_actions_are_clipped():
+    def final(a):
+        env = r2d.Reacher2D()
+        env.reset(seed=0)
+        for _ in range(5):
+            obs = env.step(a)[0]
+        return obs
+    assert np.array_equal(final([5.0, -7.0]), final([1.0, -1.0]))
+
+
+def _import_alone(module):
+    with tempfile.TemporaryDirectory() as tmp:
+        shutil.copy(os.path.join(HERE, module + ".py"), tmp)
+        out = subprocess.run([sys.executable, "-c", f"import {module}; print('ok')"],
+                             cwd=tmp, capture_output=True, text=True,
+                             env={**os.environ, "PYTHONPATH": ""})
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def test_reacher2d_works_copied_alone():
+    _import_alone("reacher2d")
+
+
+if __name__ == "__main__":
+    sys.exit(pytest.main([__file__, "-q"] + sys.argv[1:]))
