@@ -8,6 +8,7 @@ import tempfile
 import numpy as np
 import pytest
 
+import ppo_numpy as ppo
 import reacher2d as r2d
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -200,6 +201,168 @@ def _import_alone(module):
 
 def test_reacher2d_works_copied_alone():
     _import_alone("reacher2d")
+
+
+# ---------------------------------------------------------------------------------------
+# ppo_numpy.py
+# ---------------------------------------------------------------------------------------
+def numerical_grad(f, x, eps=1e-6):
+    """Central finite differences of the scalar f() with respect to the array x (in place)."""
+    g = np.zeros_like(x)
+    for i in range(x.size):
+        old = x.flat[i]
+        x.flat[i] = old + eps
+        up = f()
+        x.flat[i] = old - eps
+        down = f()
+        x.flat[i] = old
+        g.flat[i] = (up - down) / (2 * eps)
+    return g
+
+
+def rel_error(a, b):
+    return np.linalg.norm(a - b) / max(np.linalg.norm(a) + np.linalg.norm(b), 1e-300)
+
+
+def test_mlp_backward_matches_finite_differences():
+    rng = np.random.default_rng(0)
+    net = ppo.MLP((5, 7, 6, 3), 1.0, rng)
+    net.params += 0.1 * rng.standard_normal(net.params.shape)     # non-zero biases too
+    x, w = rng.standard_normal((4, 5)), rng.standard_normal((4, 3))
+    loss = lambda: float(np.sum(w * net.forward(x)[0]))
+    y, acts = net.forward(x)
+    net.backward(acts, w)
+    assert rel_error(net.grad, numerical_grad(loss, net.params)) < 1e-6
+
+
+def test_ppo_loss_gradient_matches_finite_differences():
+    rng = np.random.default_rng(1)
+    agent = ppo.PPO(6, 2, hidden=(8, 8), seed=1, ent_coef=0.01, vf_coef=0.7)
+    for p in (agent.actor.params, agent.critic.params):
+        p += 0.3 * rng.standard_normal(p.shape)
+    agent.log_std[:] = [-0.3, 0.2]
+    obs, act = rng.standard_normal((32, 6)), rng.standard_normal((32, 2))
+    mean = agent.actor.forward(obs)[0]
+    z = (act - mean) / np.exp(agent.log_std)
+    logp = -0.5 * np.sum(z ** 2, 1) - agent.log_std.sum() - ppo.LOG_2PI
+    old_logp = logp + rng.uniform(-0.5, 0.5, 32)      # ratios in [0.6, 1.65]: some clipped
+    adv, ret = rng.standard_normal(32), rng.standard_normal(32)
+    loss = lambda: agent.loss_and_grad(obs, act, old_logp, adv, ret)[0]
+    _, stats = agent.loss_and_grad(obs, act, old_logp, adv, ret)
+    assert 0.1 < stats["clip_frac"] < 0.9
+    grads = [g.copy() for g in (agent.actor.grad, agent.critic.grad, agent.log_std_grad)]
+    for param, grad in zip((agent.actor.params, agent.critic.params, agent.log_std), grads):
+        assert rel_error(grad, numerical_grad(loss, param)) < 1e-6
+
+
+def test_adam_minimises_a_quadratic_and_clipping_bounds_the_norm():
+    rng = np.random.default_rng(2)
+    a = rng.standard_normal((5, 5))
+    hess, target = a @ a.T + np.eye(5), rng.standard_normal(5)
+    x = np.zeros(5)
+    opt = ppo.Adam([x], lr=0.05)
+    for _ in range(3000):
+        opt.step([hess @ (x - target)])
+    assert np.allclose(x, target, atol=1e-3)
+    g1, g2 = rng.standard_normal(10) * 5, rng.standard_normal(3) * 5
+    norm = ppo.clip_grad_norm([g1, g2], 0.5)
+    assert norm > 0.5 and np.isclose(np.sqrt(g1 @ g1 + g2 @ g2), 0.5)
+    small = np.array([0.1, 0.2])
+    ppo.clip_grad_norm([small], 0.5)
+    assert np.array_equal(small, [0.1, 0.2])
+
+
+def test_gae_matches_direct_computation_with_episode_ends():
+    rng = np.random.default_rng(3)
+    T, n, gamma, lam = 12, 3, 0.9, 0.8
+    rew, val = rng.standard_normal((T, n)), rng.standard_normal((T, n))
+    term = np.zeros((T, n), bool)
+    trunc = np.zeros((T, n), bool)
+    term[4, 0], trunc[7, 1], term[2, 2], trunc[9, 2] = True, True, True, True
+    final_val, last_val = rng.standard_normal((T, n)), rng.standard_normal(n)
+    next_val = np.vstack([val[1:], last_val[None]])
+    next_val = np.where(term, 0.0, np.where(trunc, final_val, next_val))
+    adv, ret = ppo.compute_gae(rew, val, next_val, term | trunc, gamma, lam)
+    for j in range(n):
+        for t in range(T):
+            total, k = 0.0, t
+            while True:     # sum (gamma lam)^l delta_{t+l} up to the end of the episode
+                delta = rew[k, j] + gamma * next_val[k, j] - val[k, j]
+                total += (gamma * lam) ** (k - t) * delta
+                if term[k, j] or trunc[k, j] or k == T - 1:
+                    break
+                k += 1
+            assert np.isclose(adv[t, j], total)
+    assert np.allclose(ret, adv + val)
+
+
+def test_ppo_learns_point_mass():
+    agent = ppo.PPO(4, 2, seed=0)
+    agent.learn([ppo.PointMass() for _ in range(8)], total_steps=40_000, log_every=0)
+    got, best = ppo.evaluate(agent, ppo.PointMass, range(1000, 1050))
+    random_agent = ppo.PPO(4, 2, seed=0)
+    untrained, _ = ppo.evaluate(random_agent, ppo.PointMass, range(1000, 1050))
+    # near the optimum: within 20 % of the gap between doing nothing and the best policy
+    assert got > best - 0.2 * (best - untrained), (got, best, untrained)
+
+
+def test_ppo_same_seed_same_history():
+    def run():
+        agent = ppo.PPO(4, 2, seed=3, rollout_steps=256)
+        hist = agent.learn([ppo.PointMass() for _ in range(4)], total_steps=1024, log_every=0)
+        return [(h["mean_return"], h["pg_loss"], h["v_loss"], h["approx_kl"]) for h in hist]
+    assert run() == run()
+
+
+def test_ppo_accepts_a_vector_env_and_bootstraps_truncation():
+    class VecPoint:      # the same task as ListVecEnv of PointMass, as one batched object
+        def __init__(self, n):
+            self.num_envs, self.inner = n, ppo.ListVecEnv([ppo.PointMass() for _ in range(n)])
+        def reset(self, seed=None):
+            return self.inner.reset(seed)
+        def step(self, a):
+            assert a.shape == (self.num_envs, 2)
+            return self.inner.step(a)
+    a1, a2 = ppo.PPO(4, 2, seed=4, rollout_steps=256), ppo.PPO(4, 2, seed=4, rollout_steps=256)
+    h1 = a1.learn(VecPoint(4), total_steps=1024, log_every=0)
+    h2 = a2.learn([ppo.PointMass() for _ in range(4)], total_steps=1024, log_every=0)
+    assert [h["pg_loss"] for h in h1] == [h["pg_loss"] for h in h2]
+
+
+def test_ppo_save_load_identical_actions(tmp_path):
+    agent = ppo.PPO(4, 2, seed=5, rollout_steps=256)
+    agent.learn([ppo.PointMass() for _ in range(2)], total_steps=512, log_every=0)
+    agent.save(tmp_path / "agent.npz")
+    loaded = ppo.PPO.load(tmp_path / "agent.npz")
+    obs = np.random.default_rng(5).standard_normal((20, 4))
+    assert np.array_equal(agent.act(obs), loaded.act(obs))
+    np.savez(tmp_path / "other.npz", x=np.zeros(3))
+    with pytest.raises(ValueError, match="not a file written by PPO.save"):
+        ppo.PPO.load(tmp_path / "other.npz")
+    data = dict(np.load(tmp_path / "agent.npz"))
+    data["actor"] = data["actor"][:-1]
+    np.savez(tmp_path / "bad.npz", **data)
+    with pytest.raises(ValueError, match="shape"):
+        ppo.PPO.load(tmp_path / "bad.npz")
+
+
+def test_ppo_bad_input_and_nan_stop_training():
+    agent = ppo.PPO(4, 2)
+    with pytest.raises(ValueError, match="shape"):
+        agent.act(np.zeros(5))
+    with pytest.raises(ValueError, match="NaN"):
+        agent.act([0.0, np.nan, 0.0, 0.0])
+
+    class NaNReward(ppo.PointMass):
+        def step(self, a):
+            obs, r, te, tr, info = super().step(a)
+            return obs, float("nan"), te, tr, info
+    with pytest.raises(FloatingPointError, match="training stopped"):
+        ppo.PPO(4, 2, rollout_steps=64).learn(NaNReward(), total_steps=128, log_every=0)
+
+
+def test_ppo_numpy_works_copied_alone():
+    _import_alone("ppo_numpy")
 
 
 if __name__ == "__main__":

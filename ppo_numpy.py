@@ -1,0 +1,490 @@
+"""PPO with a Gaussian policy in pure NumPy: small, exact (every gradient is checked), and fast.
+
+Single file, imports only numpy, so it can be copied alone into another project.
+
+    agent = PPO(obs_dim, act_dim, seed=0)
+    history = agent.learn(env, total_steps=100_000)   # Gymnasium-style env, list or vector env
+    action = agent.act(obs)                           # mean action, clipped to [-1, 1]
+
+The algorithm is Schulman et al. (2017) with the usual details of CleanRL's continuous PPO:
+orthogonal initialisation, a state-independent log standard deviation, GAE, per-minibatch
+advantage normalisation, global-norm gradient clipping, running observation normalisation and
+reward scaling by the standard deviation of a running discounted return, linear learning-rate
+annealing. The value loss is not clipped.
+"""
+import json
+import time
+
+import numpy as np
+
+LOG_2PI = np.log(2 * np.pi)
+
+
+# ---------------------------------------------------------------------------------------
+# A tanh MLP with a hand-written backward pass
+# ---------------------------------------------------------------------------------------
+def orthogonal(shape, gain, rng):
+    """A (fan_in, fan_out) matrix with orthonormal rows or columns, times gain (Saxe et al.)."""
+    a = rng.standard_normal(shape)
+    u, _, vt = np.linalg.svd(a, full_matrices=False)
+    return gain * (u if u.shape == shape else vt)
+
+
+class MLP:
+    """y = W_L tanh(... tanh(x W_1 + b_1) ...) + b_L. All weights and biases live in one flat
+    vector `params` (and their gradients in `grad`), so the optimiser updates a single array."""
+
+    def __init__(self, sizes, out_gain, rng):
+        shapes = [(m, n) for m, n in zip(sizes[:-1], sizes[1:])]
+        self.params = np.zeros(sum(m * n + n for m, n in shapes))
+        self.grad = np.zeros_like(self.params)
+        self.W, self.b, self.dW, self.db = [], [], [], []
+        i = 0
+        for m, n in shapes:
+            for store, buf in ((self.W, self.params), (self.dW, self.grad)):
+                store.append(buf[i:i + m * n].reshape(m, n))
+            for store, buf in ((self.b, self.params), (self.db, self.grad)):
+                store.append(buf[i + m * n:i + m * n + n])
+            i += m * n + n
+        for k, W in enumerate(self.W):      # biases stay zero
+            W[:] = orthogonal(W.shape, out_gain if k == len(self.W) - 1 else np.sqrt(2), rng)
+
+    def forward(self, x):
+        """Return the output and the list of layer inputs that backward() needs."""
+        acts = [x]
+        for W, b in zip(self.W[:-1], self.b[:-1]):
+            acts.append(np.tanh(acts[-1] @ W + b))
+        return acts[-1] @ self.W[-1] + self.b[-1], acts
+
+    def backward(self, acts, dy):
+        """Write dLoss/dparams into self.grad, given dy = dLoss/dy."""
+        for k in range(len(self.W) - 1, -1, -1):
+            self.dW[k][:] = acts[k].T @ dy
+            self.db[k][:] = dy.sum(axis=0)
+            if k > 0:
+                dy = (dy @ self.W[k].T) * (1.0 - acts[k] ** 2)   # tanh' = 1 - tanh^2
+
+
+# ---------------------------------------------------------------------------------------
+# Adam with global-norm gradient clipping
+# ---------------------------------------------------------------------------------------
+def clip_grad_norm(grads, max_norm):
+    """Scale the arrays in grads in place so that their joint L2 norm is at most max_norm."""
+    norm = np.sqrt(sum(float(np.dot(g.ravel(), g.ravel())) for g in grads))
+    if norm > max_norm:
+        for g in grads:
+            g *= max_norm / (norm + 1e-12)
+    return norm
+
+
+class Adam:
+    """Adam (Kingma and Ba, 2015) over a list of parameter arrays, updated in place."""
+
+    def __init__(self, params, lr, betas=(0.9, 0.999), eps=1e-5):
+        self.params, self.lr, self.betas, self.eps = params, lr, betas, eps
+        self.m = [np.zeros_like(p) for p in params]
+        self.v = [np.zeros_like(p) for p in params]
+        self.t = 0
+
+    def step(self, grads):
+        self.t += 1
+        b1, b2 = self.betas
+        scale = self.lr * np.sqrt(1 - b2 ** self.t) / (1 - b1 ** self.t)
+        for p, g, m, v in zip(self.params, grads, self.m, self.v):
+            m *= b1
+            m += (1 - b1) * g
+            v *= b2
+            v += (1 - b2) * g * g
+            p -= scale * m / (np.sqrt(v) + self.eps)
+
+
+# ---------------------------------------------------------------------------------------
+# Running statistics and GAE
+# ---------------------------------------------------------------------------------------
+class RunningMeanStd:
+    """Mean and variance of a stream of batches (Chan et al.'s parallel update)."""
+
+    def __init__(self, shape=()):
+        self.mean, self.var, self.count = np.zeros(shape), np.ones(shape), 1e-4
+
+    def update(self, x):
+        m, v, n = x.mean(axis=0), x.var(axis=0), x.shape[0]
+        delta, total = m - self.mean, self.count + n
+        self.mean = self.mean + delta * n / total
+        self.var = (self.var * self.count + v * n + delta ** 2 * self.count * n / total) / total
+        self.count = total
+
+
+def compute_gae(rewards, values, next_values, episode_end, gamma, lam):
+    """Generalised advantage estimation over arrays of shape (T, num_envs).
+
+    next_values[t] is the value of the state after step t *within the same episode*: zero if the
+    episode terminated there, V(final observation) if it was truncated, else values[t + 1].
+    episode_end[t] (terminated or truncated) stops the sum from running into the next episode:
+        delta_t = r_t + gamma next_values_t - values_t
+        A_t = delta_t + gamma lam (1 - episode_end_t) A_{t+1}
+    Returns the advantages and the value targets A + V."""
+    delta = rewards + gamma * next_values - values
+    adv = np.zeros_like(rewards)
+    last = np.zeros(rewards.shape[1])
+    for t in range(len(rewards) - 1, -1, -1):
+        last = delta[t] + gamma * lam * (1.0 - episode_end[t]) * last
+        adv[t] = last
+    return adv, adv + values
+
+
+# ---------------------------------------------------------------------------------------
+# Environments: one, a list, or a vector env
+# ---------------------------------------------------------------------------------------
+class ListVecEnv:
+    """Steps a list of Gymnasium-style environments together, following Gymnasium's vector-env
+    convention with same-step autoreset: a finished episode is reset at once, the returned
+    observation is the new episode's first one, and info["final_obs"][i] holds the last
+    observation of the episode that ended (rows of other environments are NaN)."""
+
+    def __init__(self, envs):
+        self.envs, self.num_envs = list(envs), len(envs)
+
+    def reset(self, seed=None):
+        obs = [env.reset(seed=None if seed is None else seed + i)[0]
+               for i, env in enumerate(self.envs)]
+        return np.array(obs, dtype=float), {}
+
+    def step(self, actions):
+        obs, rew, term, trunc = [], [], [], []
+        final = None
+        for i, (env, a) in enumerate(zip(self.envs, actions)):
+            o, r, te, tr, _ = env.step(a)
+            if te or tr:
+                if final is None:
+                    final = np.full((self.num_envs, len(o)), np.nan)
+                final[i] = o
+                o = env.reset()[0]
+            obs.append(o), rew.append(r), term.append(te), trunc.append(tr)
+        info = {} if final is None else {"final_obs": final}
+        return (np.array(obs, dtype=float), np.array(rew, dtype=float),
+                np.array(term, bool), np.array(trunc, bool), info)
+
+
+def as_vector_env(env):
+    """A vector env (has num_envs) as it is; a list of envs or a single env wrapped in ListVecEnv."""
+    if hasattr(env, "num_envs"):
+        return env
+    return ListVecEnv(env if isinstance(env, (list, tuple)) else [env])
+
+
+# ---------------------------------------------------------------------------------------
+# PPO
+# ---------------------------------------------------------------------------------------
+class PPO:
+    """Proximal Policy Optimisation with a diagonal Gaussian policy.
+
+    Hyper-parameters (CleanRL's continuous-control defaults; typical ranges in brackets):
+      hidden          hidden layer sizes of both networks                   (64, 64)
+      rollout_steps   transitions collected per update, over all envs       [512, 8192]
+      epochs          passes over each rollout                              [3, 30]
+      minibatch_size  transitions per gradient step                         [32, 4096]
+      gamma           discount factor                                       [0.9, 0.999]
+      gae_lambda      GAE lambda                                            [0.9, 1.0]
+      clip            PPO ratio clip epsilon                                [0.1, 0.3]
+      ent_coef        entropy bonus coefficient                             [0, 0.01]
+      vf_coef         value loss coefficient                                [0.5, 1]
+      lr_actor        Adam learning rate of the actor (and log std)         [1e-5, 1e-3]
+      lr_critic       Adam learning rate of the critic                      [1e-5, 1e-3]
+      anneal_lr       decay both learning rates linearly to zero
+      max_grad_norm   global gradient-norm clip, per network                [0.5, 5]
+      init_log_std    initial log standard deviation of the policy          [-1, 0]
+      normalize_obs   standardise observations with running statistics (clipped at +-10)
+      scale_rewards   divide rewards by the std of a running discounted return
+    The paper's setting: PPO(..., rollout_steps=2000, epochs=100, lr_actor=1e-3, lr_critic=1e-4).
+    """
+
+    def __init__(self, obs_dim, act_dim, hidden=(64, 64), seed=0, rollout_steps=2048, epochs=10,
+                 minibatch_size=64, gamma=0.99, gae_lambda=0.95, clip=0.2, ent_coef=0.0,
+                 vf_coef=0.5, lr_actor=3e-4, lr_critic=3e-4, anneal_lr=True, max_grad_norm=0.5,
+                 init_log_std=0.0, normalize_obs=True, scale_rewards=True):
+        self.config = dict(obs_dim=obs_dim, act_dim=act_dim, hidden=tuple(hidden), seed=seed,
+                           rollout_steps=rollout_steps, epochs=epochs,
+                           minibatch_size=minibatch_size, gamma=gamma, gae_lambda=gae_lambda,
+                           clip=clip, ent_coef=ent_coef, vf_coef=vf_coef, lr_actor=lr_actor,
+                           lr_critic=lr_critic, anneal_lr=anneal_lr, max_grad_norm=max_grad_norm,
+                           init_log_std=init_log_std, normalize_obs=normalize_obs,
+                           scale_rewards=scale_rewards)
+        for name, value in self.config.items():
+            setattr(self, name, value)
+        if min(obs_dim, act_dim, rollout_steps, epochs, minibatch_size) < 1:
+            raise ValueError("obs_dim, act_dim, rollout_steps, epochs and minibatch_size "
+                             "must be positive")
+        self.rng = np.random.default_rng(seed)
+        sizes = (obs_dim, *hidden)
+        self.actor = MLP((*sizes, act_dim), 0.01, self.rng)
+        self.critic = MLP((*sizes, 1), 1.0, self.rng)
+        self.log_std = np.full(act_dim, float(init_log_std))
+        self.log_std_grad = np.zeros(act_dim)
+        self.actor_opt = Adam([self.actor.params, self.log_std], lr_actor)
+        self.critic_opt = Adam([self.critic.params], lr_critic)
+        self.obs_rms = RunningMeanStd((obs_dim,))
+        self.ret_rms = RunningMeanStd()
+        self.total_steps = 0
+
+    # -- using the policy ----------------------------------------------------------------
+    def _check_obs(self, obs):
+        obs = np.asarray(obs, dtype=float)
+        if obs.shape[-1:] != (self.obs_dim,) or obs.ndim > 2:
+            raise ValueError(f"observation must have shape ({self.obs_dim},) or "
+                             f"(batch, {self.obs_dim}), got {obs.shape}")
+        if not np.all(np.isfinite(obs)):
+            raise ValueError("observation contains NaN or inf")
+        return obs
+
+    def normalize(self, obs):
+        if not self.normalize_obs:
+            return obs
+        return np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8), -10, 10)
+
+    def act(self, obs, deterministic=True):
+        """The policy's action for one observation (obs_dim,) or a batch (n, obs_dim):
+        the mean if deterministic, else a sample; clipped to [-1, 1]."""
+        obs = self._check_obs(obs)
+        mean = self.actor.forward(self.normalize(np.atleast_2d(obs)))[0]
+        if not deterministic:
+            mean = mean + np.exp(self.log_std) * self.rng.standard_normal(mean.shape)
+        a = np.clip(mean, -1.0, 1.0)
+        return a[0] if obs.ndim == 1 else a
+
+    def value(self, obs):
+        return self.critic.forward(self.normalize(self._check_obs(np.atleast_2d(obs))))[0][:, 0]
+
+    # -- the loss and its gradient -------------------------------------------------------
+    def loss_and_grad(self, obs, act, old_logp, adv, ret):
+        """PPO loss on one minibatch (obs already normalised); writes gradients into the
+        networks' grad buffers and self.log_std_grad. Returns the loss and diagnostics.
+
+        L = -mean(min(rho A, clip(rho, 1-eps, 1+eps) A)) + vf_coef mean((V - R)^2) / 2
+            - ent_coef H,   rho = exp(log pi(a|s) - log pi_old(a|s))."""
+        n = len(obs)
+        mean, a_cache = self.actor.forward(obs)
+        v, c_cache = self.critic.forward(obs)
+        std = np.exp(self.log_std)
+        z = (act - mean) / std
+        logp = -0.5 * np.sum(z ** 2, axis=1) - np.sum(self.log_std) - 0.5 * self.act_dim * LOG_2PI
+        ratio = np.exp(logp - old_logp)
+        clipped = np.clip(ratio, 1 - self.clip, 1 + self.clip)
+        pg_loss = -np.mean(np.minimum(ratio * adv, clipped * adv))
+        v_err = v[:, 0] - ret
+        v_loss = 0.5 * np.mean(v_err ** 2)
+        entropy = np.sum(self.log_std) + 0.5 * self.act_dim * (1 + LOG_2PI)
+        loss = pg_loss + self.vf_coef * v_loss - self.ent_coef * entropy
+
+        # The min() passes the gradient of the unclipped term when it is the smaller one.
+        dlogp = -(adv * ratio * (ratio * adv <= clipped * adv)) / n
+        self.actor.backward(a_cache, dlogp[:, None] * z / std)        # dlogp/dmean = z / std
+        self.log_std_grad[:] = dlogp @ (z ** 2 - 1) - self.ent_coef   # dlogp/dlog_std = z^2 - 1
+        self.critic.backward(c_cache, (self.vf_coef * v_err / n)[:, None])
+        stats = {"pg_loss": pg_loss, "v_loss": v_loss, "entropy": entropy,
+                 "approx_kl": float(np.mean((ratio - 1) - np.log(ratio))),
+                 "clip_frac": float(np.mean(np.abs(ratio - 1) > self.clip))}
+        return loss, stats
+
+    def update(self, obs, act, logp, adv, ret):
+        """epochs passes of minibatch gradient steps over one rollout (flattened arrays)."""
+        n, stats = len(obs), []
+        for _ in range(self.epochs):
+            order = self.rng.permutation(n)
+            for start in range(0, n, self.minibatch_size):
+                idx = order[start:start + self.minibatch_size]
+                a = adv[idx]
+                a = (a - a.mean()) / (a.std() + 1e-8)
+                loss, s = self.loss_and_grad(obs[idx], act[idx], logp[idx], a, ret[idx])
+                if not np.isfinite(loss):
+                    raise FloatingPointError(f"PPO loss became {loss} after {self.total_steps} "
+                                             "steps; training stopped")
+                clip_grad_norm([self.actor.grad, self.log_std_grad], self.max_grad_norm)
+                clip_grad_norm([self.critic.grad], self.max_grad_norm)
+                self.actor_opt.step([self.actor.grad, self.log_std_grad])
+                self.critic_opt.step([self.critic.grad])
+                stats.append(s)
+        if not all(np.all(np.isfinite(p)) for p in (self.actor.params, self.critic.params,
+                                                    self.log_std)):
+            raise FloatingPointError(f"a PPO parameter became NaN or inf after "
+                                     f"{self.total_steps} steps; training stopped")
+        return {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
+
+    # -- training ------------------------------------------------------------------------
+    def learn(self, env, total_steps, callback=None, log_every=1, seed=None):
+        """Train for total_steps environment steps. env: a Gymnasium-style env, a list of them,
+        or a vector env (num_envs, batched reset/step, same-step autoreset with
+        info["final_obs"]). Prints a progress line every log_every updates (0: never).
+        callback(agent, entry) is called after every update; returning False stops training.
+        Returns the history: one dict per update."""
+        venv = as_vector_env(env)
+        n_env = venv.num_envs
+        T = max(1, self.rollout_steps // n_env)
+        obs = self._check_obs(venv.reset(seed=self.seed if seed is None else seed)[0])
+        if obs.shape != (n_env, self.obs_dim):
+            raise ValueError(f"env.reset returned observations of shape {obs.shape}, "
+                             f"expected ({n_env}, {self.obs_dim})")
+        ep_return, ep_disc_return = np.zeros(n_env), np.zeros(n_env)
+        n_updates = max(1, total_steps // (T * n_env))
+        history, episodes, t_start = [], 0, time.perf_counter()
+        buf = {k: np.zeros((T, n_env) + s) for k, s in
+               (("obs", (self.obs_dim,)), ("act", (self.act_dim,)), ("logp", ()), ("rew", ()),
+                ("val", ()), ("next_val", ()), ("end", ()))}
+        for update in range(n_updates):
+            if self.anneal_lr:
+                frac = 1.0 - update / n_updates
+                self.actor_opt.lr, self.critic_opt.lr = frac * self.lr_actor, frac * self.lr_critic
+            finished, t0 = [], time.perf_counter()
+            for t in range(T):
+                if self.normalize_obs:
+                    self.obs_rms.update(obs)
+                x = self.normalize(obs)
+                mean = self.actor.forward(x)[0]
+                eps = self.rng.standard_normal(mean.shape)
+                act = mean + np.exp(self.log_std) * eps
+                buf["obs"][t], buf["act"][t] = x, act
+                buf["logp"][t] = (-0.5 * np.sum(eps ** 2, axis=1) - np.sum(self.log_std)
+                                  - 0.5 * self.act_dim * LOG_2PI)
+                buf["val"][t] = self.critic.forward(x)[0][:, 0]
+                obs, rew, term, trunc, info = venv.step(np.clip(act, -1.0, 1.0))
+                obs, rew = self._check_obs(obs), np.asarray(rew, dtype=float)
+                ep_return += rew
+                if self.scale_rewards:
+                    ep_disc_return = ep_disc_return * self.gamma + rew
+                    self.ret_rms.update(ep_disc_return)
+                    rew = rew / np.sqrt(self.ret_rms.var + 1e-8)
+                end = term | trunc
+                next_val = self.critic.forward(self.normalize(obs))[0][:, 0]
+                if end.any():
+                    final = info["final_obs"][end]
+                    next_val[end] = np.where(term[end], 0.0, self.value(final))
+                    finished.extend(ep_return[end])
+                    ep_return[end], ep_disc_return[end] = 0.0, 0.0
+                buf["rew"][t], buf["next_val"][t], buf["end"][t] = rew, next_val, end
+            self.total_steps += T * n_env
+            episodes += len(finished)
+            adv, ret = compute_gae(buf["rew"], buf["val"], buf["next_val"], buf["end"],
+                                   self.gamma, self.gae_lambda)
+            flat = lambda a: a.reshape(T * n_env, *a.shape[2:])
+            stats = self.update(flat(buf["obs"]), flat(buf["act"]), flat(buf["logp"]),
+                                flat(adv), flat(ret))
+            v, r = buf["val"].ravel(), ret.ravel()
+            entry = {"steps": self.total_steps, "episodes": episodes,
+                     "mean_return": float(np.mean(finished)) if finished else float("nan"),
+                     "explained_var": float(1 - np.var(r - v) / (np.var(r) + 1e-12)),
+                     "sps": T * n_env / (time.perf_counter() - t0),
+                     "time": time.perf_counter() - t_start, **stats}
+            history.append(entry)
+            if log_every and (update % log_every == 0 or update == n_updates - 1):
+                print(f"steps {entry['steps']:>8d}  episodes {episodes:>6d}  "
+                      f"return {entry['mean_return']:9.3f}  kl {entry['approx_kl']:.4f}  "
+                      f"clip {entry['clip_frac']:.3f}  expl.var {entry['explained_var']:6.3f}  "
+                      f"{entry['sps']:7.0f} steps/s", flush=True)
+            if callback is not None and callback(self, entry) is False:
+                break
+        return history
+
+    # -- saving --------------------------------------------------------------------------
+    def save(self, path):
+        np.savez(path, format=np.array("ppo_numpy/1"), config=np.array(json.dumps(self.config)),
+                 actor=self.actor.params, critic=self.critic.params, log_std=self.log_std,
+                 obs_mean=self.obs_rms.mean, obs_var=self.obs_rms.var,
+                 obs_count=self.obs_rms.count, ret_var=self.ret_rms.var)
+
+    @classmethod
+    def load(cls, path):
+        try:
+            data = np.load(path, allow_pickle=False)
+            if str(data["format"]) != "ppo_numpy/1":
+                raise KeyError("format")
+            config = json.loads(str(data["config"]))
+        except (KeyError, ValueError, OSError) as e:
+            raise ValueError(f"{path} is not a file written by PPO.save ({e})") from None
+        agent = cls(**config)
+        for name, dst in (("actor", agent.actor.params), ("critic", agent.critic.params),
+                          ("log_std", agent.log_std), ("obs_mean", agent.obs_rms.mean),
+                          ("obs_var", agent.obs_rms.var)):
+            if data[name].shape != dst.shape:
+                raise ValueError(f"{path}: {name} has shape {data[name].shape}, "
+                                 f"expected {dst.shape} for {config}")
+            dst[:] = data[name]
+        agent.obs_rms.count, agent.ret_rms.var = float(data["obs_count"]), float(data["ret_var"])
+        return agent
+
+
+# ---------------------------------------------------------------------------------------
+# A small built-in task, and the benchmark
+# ---------------------------------------------------------------------------------------
+class PointMass:
+    """Move a point in the square [-1, 1]^2 to a random goal in 20 steps.
+
+    obs = [p, g]; action a in [-1, 1]^2 moves p by STEP * a; reward = -|p - g|_1 after the move.
+    The L1 reward makes the axes independent, so the optimal return is known exactly: move each
+    axis at full speed to the goal and stop there (see optimal_return)."""
+    STEP, HORIZON = 0.2, 20
+
+    def __init__(self, seed=None):
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, seed=None, options=None):
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self.p, self.g = self.rng.uniform(-1, 1, 2), self.rng.uniform(-1, 1, 2)
+        self.t = 0
+        return np.concatenate([self.p, self.g]), {}
+
+    def step(self, action):
+        self.p = np.clip(self.p + self.STEP * np.clip(action, -1, 1), -1, 1)
+        self.t += 1
+        obs = np.concatenate([self.p, self.g])
+        return obs, -float(np.abs(self.p - self.g).sum()), False, self.t >= self.HORIZON, {}
+
+    def optimal_return(self):
+        """Return of the optimal policy from the current (just reset) state."""
+        p, total = self.p.copy(), 0.0
+        for _ in range(self.HORIZON):
+            p = p + np.clip(self.g - p, -self.STEP, self.STEP)
+            total -= np.abs(p - self.g).sum()
+        return total
+
+
+def evaluate(agent, make_env, seeds):
+    """Mean deterministic return and mean optimal return of PointMass-like envs over seeds."""
+    got, best = [], []
+    for s in seeds:
+        env = make_env()
+        obs, _ = env.reset(seed=s)
+        best.append(env.optimal_return())
+        total, done = 0.0, False
+        while not done:
+            obs, r, term, trunc, _ = env.step(agent.act(obs))
+            total, done = total + r, term or trunc
+        got.append(total)
+    return float(np.mean(got)), float(np.mean(best))
+
+
+def time_update(batch=2048, epochs=10, minibatch=64, obs_dim=17, act_dim=6, repeats=3):
+    """Seconds for one PPO update (batch transitions, epochs passes, 64-64 networks)."""
+    agent = PPO(obs_dim, act_dim, rollout_steps=batch, epochs=epochs, minibatch_size=minibatch)
+    rng = np.random.default_rng(0)
+    obs, act = rng.standard_normal((batch, obs_dim)), rng.standard_normal((batch, act_dim))
+    logp, adv, ret = -rng.random(batch), rng.standard_normal(batch), rng.standard_normal(batch)
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        agent.update(obs, act, logp, adv, ret)
+        runs.append(time.perf_counter() - t0)
+    return float(np.median(runs))
+
+
+if __name__ == "__main__":
+    envs = [PointMass() for _ in range(8)]
+    agent = PPO(4, 2, seed=0)
+    t0 = time.perf_counter()
+    agent.learn(envs, total_steps=100_000, log_every=10)
+    wall = time.perf_counter() - t0
+    ret, best = evaluate(agent, PointMass, range(1000, 1100))
+    print(f"PointMass: deterministic return {ret:.3f} (optimal {best:.3f}) after 100k steps "
+          f"in {wall:.1f} s = {100_000 / wall:,.0f} steps/s including the environment")
+    print(f"one update (2048 transitions, 10 epochs, minibatch 64, 64-64 nets, obs 17, act 6): "
+          f"{time_update():.3f} s")
