@@ -30,7 +30,7 @@ LINK_MASS = 0.036            # kg per link
 GEAR = 0.06                  # N m of joint torque per unit action
 DAMPING = 0.01               # N m s / rad viscous joint damping
 DT = 0.02                    # control period (s), 50 Hz
-SUBSTEPS = 20                # pymunk steps per control step (chosen by the RK4 reference test)
+SUBSTEPS = 10                # pymunk steps per control step: < 1 mm from an RK4 reference
 HOME_Q = (-np.pi / 2, np.pi / 2)  # default initial joint angles (rad): tip at (0.11, -0.10)
 OBS_DIM, ACT_DIM = 12, 2
 
