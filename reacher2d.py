@@ -336,7 +336,7 @@ def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q):
 
     One dict per episode with arrays context (T, 2) = target, trajectory (T, 4) =
     [tip_x, tip_y, u1, u2] (u the action in [-1, 1]), feedback (T, 4) = [q1, q2, qdot1, qdot2],
-    plus collisions (T,) bool. Row t holds the feedback the controller saw and the action it
+    plus collisions (T,) bool and reference (T, 2), the PD set-point. Row t holds the feedback the controller saw and the action it
     took at step t, and the fingertip that action produced."""
     targets = np.atleast_2d(np.asarray(targets, float))
     if targets.ndim != 2 or targets.shape[1] != 2 or len(targets) == 0:
@@ -356,7 +356,7 @@ def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q):
             traj[t] = np.concatenate([env.fingertip, u])
             hit[t] = info["collision"]
         demos.append({"context": np.tile(target, (steps, 1)), "trajectory": traj,
-                      "feedback": fb, "collisions": hit})
+                      "feedback": fb, "collisions": hit, "reference": q_ref})
     return demos
 
 
