@@ -108,7 +108,9 @@ class RunningMeanStd:
         self.mean, self.var, self.count = np.zeros(shape), np.ones(shape), 1e-4
 
     def update(self, x):
-        m, v, n = x.mean(axis=0), x.var(axis=0), x.shape[0]
+        n = x.shape[0]
+        m = x.sum(axis=0) / n                  # np.mean/np.var cost more than the math here
+        v = ((x - m) ** 2).sum(axis=0) / n
         delta, total = m - self.mean, self.count + n
         self.mean = self.mean + delta * n / total
         self.var = (self.var * self.count + v * n + delta ** 2 * self.count * n / total) / total
@@ -329,7 +331,7 @@ class PPO:
         history, episodes, t_start = [], 0, time.perf_counter()
         buf = {k: np.zeros((T, n_env) + s) for k, s in
                (("obs", (self.obs_dim,)), ("act", (self.act_dim,)), ("logp", ()), ("rew", ()),
-                ("val", ()), ("next_val", ()), ("end", ()))}
+                ("val", ()), ("end_val", ()), ("end", ()))}
         for update in range(n_updates):
             if self.anneal_lr:
                 frac = 1.0 - update / n_updates
@@ -354,16 +356,18 @@ class PPO:
                     self.ret_rms.update(ep_disc_return)
                     rew = rew / np.sqrt(self.ret_rms.var + 1e-8)
                 end = term | trunc
-                next_val = self.critic.forward(self.normalize(obs))[0][:, 0]
-                if end.any():
+                if end.any():   # the value after an episode's last step: 0, or V(final obs)
                     final = info["final_obs"][end]
-                    next_val[end] = np.where(term[end], 0.0, self.value(final))
+                    buf["end_val"][t, end] = np.where(term[end], 0.0, self.value(final))
                     finished.extend(ep_return[end])
                     ep_return[end], ep_disc_return[end] = 0.0, 0.0
-                buf["rew"][t], buf["next_val"][t], buf["end"][t] = rew, next_val, end
+                buf["rew"][t], buf["end"][t] = rew, end
+            # Within an episode the next state's value is the next step's; at its end, end_val.
+            next_val = np.vstack([buf["val"][1:], self.value(obs)[None]])
+            next_val = np.where(buf["end"] > 0, buf["end_val"], next_val)
             self.total_steps += T * n_env
             episodes += len(finished)
-            adv, ret = compute_gae(buf["rew"], buf["val"], buf["next_val"], buf["end"],
+            adv, ret = compute_gae(buf["rew"], buf["val"], next_val, buf["end"],
                                    self.gamma, self.gae_lambda)
             flat = lambda a: a.reshape(T * n_env, *a.shape[2:])
             stats = self.update(flat(buf["obs"]), flat(buf["act"]), flat(buf["logp"]),
