@@ -8,6 +8,7 @@ import tempfile
 import numpy as np
 import pytest
 
+import darc
 import ppo_numpy as ppo
 import reacher2d as r2d
 
@@ -363,6 +364,119 @@ def test_ppo_bad_input_and_nan_stop_training():
 
 def test_ppo_numpy_works_copied_alone():
     _import_alone("ppo_numpy")
+
+
+# ---------------------------------------------------------------------------------------
+# darc.py
+# ---------------------------------------------------------------------------------------
+def _sine_demos(freqs, steps=60):
+    """Context-conditioned signals: y(t) = sin(2 pi f t / steps) with the frequency f as context."""
+    t = np.arange(steps)
+    return [{"context": np.full((steps, 1), f), "feedback": np.zeros((steps, 0)),
+             "trajectory": np.sin(2 * np.pi * f * t / steps)[:, None]} for f in freqs]
+
+
+def test_spectral_radius_and_echo_state_property():
+    cesn = darc.CESN(2, 0, 1, n_reservoir=200, spectral_radius=0.8, leak=0.5, seed=0)
+    assert np.isclose(np.max(np.abs(np.linalg.eigvals(cesn.W_x))), 0.8)
+    rng = np.random.default_rng(0)
+    cesn.x = rng.uniform(-1, 1, (2, 200))          # two different initial states
+    c = rng.uniform(-1, 1, (100, 2))
+    gap0 = np.linalg.norm(cesn.x[0] - cesn.x[1])
+    for t in range(100):
+        cesn.update(np.repeat(c[t][None], 2, axis=0))
+    assert np.linalg.norm(cesn.x[0] - cesn.x[1]) < 1e-6 * gap0
+
+
+def test_ridge_readout_equals_lstsq_on_the_augmented_problem():
+    demos = _sine_demos([1.0, 1.5, 2.0], steps=40)
+    cesn = darc.CESN(1, 0, 1, n_reservoir=30, leak=0.3, spectral_radius=0.9, ridge=1e-3, seed=1)
+    cesn.fit(demos, washout=5)
+    cesn.reset(3)
+    states = []
+    C = np.stack([d["context"] for d in demos])
+    for t in range(40):
+        states.append(cesn.update(C[:, t]).copy())
+    X = np.concatenate([np.hstack([np.ones((3, 1)), s]) for s in states[5:]])
+    Y = np.concatenate([np.stack([d["trajectory"][t] for d in demos]) for t in range(5, 40)])
+    A = np.vstack([X, np.sqrt(cesn.ridge) * np.eye(31)])     # the bias column is penalised too
+    B = np.vstack([Y, np.zeros((31, 1))])
+    W = np.linalg.lstsq(A, B, rcond=None)[0].T
+    assert np.allclose(cesn.W_out, W, rtol=1e-6, atol=1e-9)
+
+
+def test_cesn_reproduces_context_conditioned_sines():
+    demos = _sine_demos([1.0, 1.25, 1.5, 1.75, 2.0])
+    cesn = darc.CESN(1, 0, 1, n_reservoir=300, leak=0.2, spectral_radius=0.95, ridge=1e-8,
+                     context_scale=0.5, seed=2).fit(demos)
+    cesn.reset(5)
+    out = np.array([cesn.step(np.array([[f] for f in (1.0, 1.25, 1.5, 1.75, 2.0)]))[:, 0]
+                    for _ in range(60)])
+    target = np.stack([d["trajectory"][:, 0] for d in demos], axis=1)
+    assert np.sqrt(np.mean((out - target) ** 2)) < 0.05
+
+
+def test_cesn_bad_input_raises(tmp_path):
+    cesn = darc.CESN(2, 4, 4, n_reservoir=20)
+    with pytest.raises(ValueError, match="at least one demonstration"):
+        cesn.fit([])
+    with pytest.raises(ValueError, match="no readout"):
+        cesn.step(np.zeros(2), np.zeros(4))
+    demos = r2d.collect_demonstrations([(0.1, 0.1)], 10)
+    cesn.fit(demos)
+    cesn.reset(1)
+    with pytest.raises(ValueError, match="context must have shape"):
+        cesn.step(np.zeros(3), np.zeros(4))
+    with pytest.raises(ValueError, match="NaN"):
+        cesn.step(np.array([np.nan, 0.0]), np.zeros(4))
+    cesn.save(tmp_path / "cesn.npz")
+    loaded = darc.CESN.load(tmp_path / "cesn.npz")
+    loaded.reset(1)
+    cesn.reset(1)
+    f = np.array([0.1, 0.2, 0.3, 0.4])
+    assert np.array_equal(loaded.step(np.ones(2) * 0.1, f), cesn.step(np.ones(2) * 0.1, f))
+    data = dict(np.load(tmp_path / "cesn.npz"))
+    data["W_c"] = data["W_c"][:5]
+    np.savez(tmp_path / "bad.npz", **data)
+    with pytest.raises(ValueError, match="shape"):
+        darc.CESN.load(tmp_path / "bad.npz")
+
+
+def test_task_env_holds_action_and_rewards_match_hand_computation():
+    demos = r2d.collect_demonstrations([(0.12, 0.05), (0.1, 0.1)], 50)
+    cesn = darc.CESN(2, 4, 4, n_reservoir=50, seed=0).fit(demos, augment="paper")
+    goal, task = np.array([[0.12, 0.05]]), darc.TASKS["reach"]
+    paid = 0
+    for script in ([[0.3, -0.2], [-0.5, 0.4]], [[0.0, 0.0], [0.0, 0.0]]):
+        actions = [np.array([a]) for a in script]
+        env = darc.TaskEnv("reach", goal, num_envs=1, cesn=cesn)
+        env.reset(goal_indices=[0])
+        rewards, tips = [], [env.tip.copy()]
+        for a in actions:
+            _, r, done, _, info = env.step(a, autoreset=False)
+            rewards.append(r[0])
+            tips.extend(info["tips"][:, 0])
+        assert done[0] and len(tips) == 51
+        # Replay by hand: the same CESN with the context held for 25 steps, the same arm.
+        arm = r2d.Reacher2D()
+        arm.reset(options={"target": goal[0]})
+        cesn.reset(1)
+        by_hand, path, tip = [0.0, 0.0], 0.0, arm.fingertip
+        for t in range(50):
+            context = goal + darc.CONTEXT_RANGE * actions[t // 25]
+            u = cesn.step(context, np.concatenate([arm.q, arm.qdot])[None])[0, 2:]
+            arm.step(np.clip(u, -1, 1))
+            assert np.allclose(arm.fingertip, tips[t + 1])
+            path += np.linalg.norm(arm.fingertip - tip)
+            tip = arm.fingertip
+            d = np.linalg.norm(tip - goal[0])
+            by_hand[t // 25] += -1.0 * d + 2.0 * (d < 0.005)       # alpha r_d + beta r_s
+        if d < 0.01:                                                # terminal c - gamma L
+            by_hand[1] += 100.0 - 100.0 * path
+            paid += 1
+        assert np.allclose(rewards, by_hand)
+        assert np.isclose(info["path_length"][0], path)
+    assert paid == 1      # the CESN alone reaches its training target; the perturbed one misses
 
 
 if __name__ == "__main__":
