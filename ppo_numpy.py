@@ -337,16 +337,17 @@ class PPO:
                 frac = 1.0 - update / n_updates
                 self.actor_opt.lr, self.critic_opt.lr = frac * self.lr_actor, frac * self.lr_critic
             finished, t0 = [], time.perf_counter()
+            std = np.exp(self.log_std)     # fixed during a rollout
+            logp_const = -np.sum(self.log_std) - 0.5 * self.act_dim * LOG_2PI
             for t in range(T):
                 if self.normalize_obs:
                     self.obs_rms.update(obs)
                 x = self.normalize(obs)
                 mean = self.actor.forward(x)[0]
                 eps = self.rng.standard_normal(mean.shape)
-                act = mean + np.exp(self.log_std) * eps
+                act = mean + std * eps
                 buf["obs"][t], buf["act"][t] = x, act
-                buf["logp"][t] = (-0.5 * np.sum(eps ** 2, axis=1) - np.sum(self.log_std)
-                                  - 0.5 * self.act_dim * LOG_2PI)
+                buf["logp"][t] = -0.5 * np.sum(eps ** 2, axis=1) + logp_const
                 buf["val"][t] = self.critic.forward(x)[0][:, 0]
                 obs, rew, term, trunc, info = venv.step(np.clip(act, -1.0, 1.0))
                 obs, rew = self._check_obs(obs), np.asarray(rew, dtype=float)
