@@ -4,8 +4,6 @@ Koulaeizadeh and Oztop, "Modulating Reservoir Dynamics via Reinforcement Learnin
 Robot Skill Synthesis". This file holds the CESN, the tasks and the experiments; the arm is in
 reacher2d.py and the PPO in ppo_numpy.py.
 """
-import time
-
 import numpy as np
 
 import ppo_numpy as ppo
@@ -352,22 +350,14 @@ PPO_CONFIG = dict(hidden=(64, 64), epochs=10, minibatch_size=64, gamma=0.99, gae
                   lr_actor=3e-4, lr_critic=3e-4, init_log_std=-0.5)
 
 
-def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=32, log=print, **ppo_kw):
+def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=32, log_every=5,
+          **ppo_kw):
     """Train PPO on the task for `episodes` episodes: DARC if cesn is given, else the torque
-    baseline. Returns the agent and its history (with episodes and seconds per update)."""
+    baseline. Returns the agent and its history (one entry per PPO update)."""
     env = TaskEnv(task, goals, num_envs=num_envs, cesn=cesn, k=k, seed=seed)
     decisions = env.steps // env.k
     config = {**PPO_CONFIG, "rollout_steps": max(num_envs, min(2048, 8 * num_envs * decisions)),
               **ppo_kw}
     agent = ppo.PPO(r2d.OBS_DIM, r2d.ACT_DIM, seed=seed, **config)
-    t0 = time.perf_counter()
-
-    def progress(agent, entry):
-        if log and len(history_len) % 5 == 0:
-            log(f"  {'darc' if cesn is not None else 'ppo'} k={env.k} seed={seed}: "
-                f"episodes {entry['episodes']:>6d}  return {entry['mean_return']:8.2f}  "
-                f"{time.perf_counter() - t0:6.1f} s")
-        history_len.append(1)
-    history_len = []
-    history = agent.learn(env, episodes * decisions, callback=progress, log_every=0, seed=seed)
+    history = agent.learn(env, episodes * decisions, log_every=log_every, seed=seed)
     return agent, history
