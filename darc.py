@@ -4,6 +4,13 @@ Koulaeizadeh and Oztop, "Modulating Reservoir Dynamics via Reinforcement Learnin
 Robot Skill Synthesis". This file holds the CESN, the tasks and the experiments; the arm is in
 reacher2d.py and the PPO in ppo_numpy.py.
 """
+import argparse
+import json
+import multiprocessing
+import os
+import sys
+import time
+
 import numpy as np
 
 import ppo_numpy as ppo
@@ -346,18 +353,368 @@ def evaluate(policy, task, goals, cesn=None, k=None):
 # ---------------------------------------------------------------------------------------
 # Stage 2: PPO learns the context (DARC) or the torques (the PPO baseline)
 # ---------------------------------------------------------------------------------------
-PPO_CONFIG = dict(hidden=(64, 64), epochs=10, minibatch_size=64, gamma=0.99, gae_lambda=0.95,
-                  lr_actor=3e-4, lr_critic=3e-4, init_log_std=-0.5)
+# Shared by DARC and the PPO baseline at the task's period k. An episode has only a few
+# decisions, so returns are Monte Carlo (gamma = lambda = 1) and updates come often (rollouts
+# of 4 decisions per env, 30 epochs); the small initial std explores around the CESN alone.
+PPO_CONFIG = dict(hidden=(64, 64), rollout_steps=256, epochs=30, minibatch_size=64,
+                  gamma=1.0, gae_lambda=1.0, lr_actor=1e-3, lr_critic=1e-3, init_log_std=-1.5)
+# PPO acting every step (k = 1) gets the standard dense-control setting of ppo_numpy.
+PPO_K1_CONFIG = dict(hidden=(64, 64), rollout_steps=2048, epochs=10, minibatch_size=64,
+                     gamma=0.99, gae_lambda=0.95, lr_actor=3e-4, lr_critic=3e-4,
+                     init_log_std=-0.5)
 
 
-def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=32, log_every=5,
-          **ppo_kw):
+def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, log_every=5,
+          callback=None, **ppo_kw):
     """Train PPO on the task for `episodes` episodes: DARC if cesn is given, else the torque
     baseline. Returns the agent and its history (one entry per PPO update)."""
     env = TaskEnv(task, goals, num_envs=num_envs, cesn=cesn, k=k, seed=seed)
-    decisions = env.steps // env.k
-    config = {**PPO_CONFIG, "rollout_steps": max(num_envs, min(2048, 8 * num_envs * decisions)),
-              **ppo_kw}
+    config = {**(PPO_CONFIG if env.k > 1 else PPO_K1_CONFIG), **ppo_kw}
     agent = ppo.PPO(r2d.OBS_DIM, r2d.ACT_DIM, seed=seed, **config)
-    history = agent.learn(env, episodes * decisions, log_every=log_every, seed=seed)
+    history = agent.learn(env, episodes * (env.steps // env.k), callback=callback,
+                          log_every=log_every, seed=seed)
     return agent, history
+
+
+# ---------------------------------------------------------------------------------------
+# Target sets (paper Fig. 6a) and the CESN of each task
+# ---------------------------------------------------------------------------------------
+DEMO_REGION = ((0.08, 0.18), (-20.0, 110.0))   # radius (m), angle (deg): demonstrated + margin
+CIRCLE_CENTER, CIRCLE_RADIUS = np.array([0.0, 0.11]), 0.07
+CESN_CONFIG = dict(n_reservoir=300, spectral_radius=0.5, leak=1.0, context_scale=0.3,
+                   feedback_scale=0.3, ridge=1e-2)
+AUGMENT = "relabel"
+
+
+def polar_grid(radii, degrees):
+    """A target at every (radius, angle) pair; angles in degrees from the x axis."""
+    r, a = np.meshgrid(radii, np.deg2rad(degrees), indexing="ij")
+    return np.stack([r * np.cos(a), r * np.sin(a)], axis=-1).reshape(-1, 2)
+
+
+def in_region(p, region=DEMO_REGION):
+    (r0, r1), (a0, a1) = region
+    r, a = np.linalg.norm(p, axis=-1), np.degrees(np.arctan2(p[..., 1], p[..., 0]))
+    return (r0 <= r) & (r <= r1) & (a0 <= a) & (a <= a1)
+
+
+def clears(p, obstacle, margin):
+    """True where the arm resting at target p keeps `margin` from the obstacle."""
+    return obstacle is None or r2d.obstacle_clearance(r2d.inverse_kinematics(p), obstacle) > margin
+
+
+def extrapolated_targets(n, seed, obstacle=None, radii=(0.04, 0.20), degrees=(-45.0, 150.0)):
+    """n targets, area-uniform over an annular sector, outside the demonstrated region (and,
+    with an obstacle, with the resting arm 5 mm clear of it)."""
+    rng, out = np.random.default_rng(seed), np.zeros((0, 2))
+    while len(out) < n:
+        r = np.sqrt(rng.uniform(radii[0] ** 2, radii[1] ** 2, 4 * n))
+        a = np.deg2rad(rng.uniform(*degrees, 4 * n))
+        p = np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+        out = np.vstack([out, p[~in_region(p) & clears(p, obstacle, 0.005)]])
+    return out[:n]
+
+
+def circle_goals(steps=300):
+    """The moving target of circle tracking: once round the circle, counter-clockwise from its
+    lowest point, one position per control step (the tip should be there after step t)."""
+    theta = -np.pi / 2 + 2 * np.pi * np.arange(1, steps + 1) / steps
+    return (CIRCLE_CENTER + CIRCLE_RADIUS * np.stack([np.cos(theta), np.sin(theta)], -1))[None]
+
+
+def target_sets(task):
+    """Dict of goal sets: train (the CESN's demonstrations), interp, test (the RL module trains
+    and is tested on it, as in the paper) and heldout (never trained on)."""
+    obstacle = TASKS[task]["obstacle"]
+    if task == "circle":
+        return {"test": circle_goals(TASKS[task]["steps"])}
+    train = polar_grid(np.linspace(0.10, 0.16, 5), np.linspace(0, 90, 10))
+    interp = polar_grid(np.linspace(0.1075, 0.1525, 4), np.linspace(5, 85, 9))
+    if obstacle is not None:   # no target at the obstacle; extra ones on its far side
+        train = train[clears(train, obstacle, 0.01)]
+        far = polar_grid(np.linspace(0.12, 0.17, 4), np.linspace(25, 70, 16))
+        far = far[clears(far, obstacle, 0.01)]
+        train = np.vstack([train, far[np.linspace(0, len(far) - 1, 80 - len(train)).astype(int)]])
+        interp = interp[clears(interp, obstacle, 0.01)]
+    return {"train": train, "interp": interp, "test": extrapolated_targets(64, 0, obstacle),
+            "heldout": extrapolated_targets(64, 1, obstacle)}
+
+
+def fit_task_cesn(task, sets, augment=AUGMENT, seed=0, **config):
+    """Stage 1: PD demonstrations of the task's training targets -> a fitted CESN with context
+    (the target) and feedback (q, qdot). Circle tracking reuses the obstacle task's CESN."""
+    source = "obstacle" if task == "circle" else task
+    if task == "circle":
+        sets = target_sets(source)
+    demos = r2d.collect_demonstrations(sets["train"], TASKS[source]["steps"],
+                                       TASKS[source]["obstacle"])
+    cesn = CESN(2, 4, 4, seed=seed, **{**CESN_CONFIG, **config})
+    return cesn.fit(demos, augment=augment, seed=seed), demos
+
+
+# ---------------------------------------------------------------------------------------
+# Experiments: every model on a task's test goals (paper Section 5)
+# ---------------------------------------------------------------------------------------
+PAPER = {   # the paper's results, to print beside ours
+    "reach": {"pd": "-", "cesn": "2/128", "darc": "77/128", "ppo": "15/128", "ppo_k1": "-"},
+    "obstacle": {"pd": "-", "cesn": "0/256", "darc": "256/256", "ppo": "171/256", "ppo_k1": "-"},
+    "circle": {"pd": "ground truth", "cesn": "worst", "darc": "close to PD", "ppo": "worse",
+               "ppo_k1": "-"},
+}
+PROTOCOL = {   # training seeds and episodes per training run: (full, --quick)
+    "reach": dict(seeds=(2, 1), episodes=(20000, 300)),
+    "obstacle": dict(seeds=(4, 1), episodes=(5000, 150)),
+    "circle": dict(seeds=(3, 1), episodes=(1500, 40)),
+}
+MODELS = ("pd", "cesn", "darc", "ppo", "ppo_k1")
+
+
+def evaluate_pd(task, goals):
+    """The PD controller (ground truth) on every goal, in evaluate()'s format."""
+    spec = TASKS[task]
+    demos = r2d.collect_demonstrations(goals, spec["steps"], spec["obstacle"])
+    home = r2d.forward_kinematics(np.array(r2d.HOME_Q))
+    paths = np.stack([np.vstack([home, d["trajectory"][:, :2]]) for d in demos])
+    goal = np.asarray(goals, float).reshape(len(goals), -1, 2)
+    return {"final_distance": np.linalg.norm(paths[:, -1] - goal[:, -1], axis=1),
+            "path_length": np.linalg.norm(np.diff(paths, axis=1), axis=2).sum(1),
+            "collision_steps": np.array([d["collisions"].sum() for d in demos]),
+            "paths": paths}
+
+
+def tracking_errors(paths):
+    """Radial error of circle tracking at every step: | |p - centre| - radius | (n, steps)."""
+    return np.abs(np.linalg.norm(paths[:, 1:] - CIRCLE_CENTER, axis=-1) - CIRCLE_RADIUS)
+
+
+def run_model(task, model, seed, episodes, cesn, sets):
+    """Train one model (DARC, PPO or PPO at k = 1) with one seed and evaluate it with its mean
+    action; PD and the CESN alone need no training. Returns per-episode results."""
+    t0, curve, held = time.perf_counter(), [], None
+    if model == "pd":
+        test = evaluate_pd(task, sets["test"])
+    elif model == "cesn":
+        test = evaluate(None, task, sets["test"], cesn=cesn)
+    else:
+        net, k = (cesn if model == "darc" else None), (1 if model == "ppo_k1" else None)
+
+        def progress(agent, entry):
+            curve.append((entry["episodes"], entry["mean_return"]))
+            if len(curve) % 20 == 0:
+                print(f"  {task:8s} {model:6s} seed {seed}  episodes {entry['episodes']:6d}"
+                      f"/{episodes}  mean return {entry['mean_return']:8.2f}  "
+                      f"{time.perf_counter() - t0:6.1f} s", flush=True)
+
+        agent, _ = train(task, sets["test"], episodes, cesn=net, k=k, seed=seed, log_every=0,
+                         callback=progress)
+        test = evaluate(agent.act, task, sets["test"], cesn=net, k=k)
+        if "heldout" in sets:
+            held = evaluate(agent.act, task, sets["heldout"], cesn=net, k=k)
+    return {"task": task, "model": model, "seed": seed, "test": test, "heldout": held,
+            "curve": np.array(curve), "seconds": time.perf_counter() - t0,
+            "episodes": 0 if model in ("pd", "cesn") else episodes}
+
+
+def mean_sem(x):
+    x = np.asarray(x, float).ravel()
+    return float(x.mean()), float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else 0.0
+
+
+def summarize(task, runs):
+    """One summary.json entry per model: the test episodes of all seeds pooled."""
+    out = {}
+    for model in MODELS:
+        mine = [r for r in runs if r["model"] == model]
+        if not mine:
+            continue
+        cat = lambda key, part="test": np.concatenate([r[part][key] for r in mine])
+        d, length = cat("final_distance"), cat("path_length")
+        entry = {"success": int(np.sum(d < SUCCESS_RADIUS)), "n": len(d),
+                 "collision_steps": int(cat("collision_steps").sum()),
+                 "train_episodes": mine[0]["episodes"],
+                 "train_seconds": float(np.mean([r["seconds"] for r in mine]))}
+        entry["final_distance_mean"], entry["final_distance_sem"] = mean_sem(d)
+        entry["path_length_mean"], entry["path_length_sem"] = mean_sem(length)
+        if task == "circle":   # one value per run (the errors within a run are correlated)
+            per_run = [tracking_errors(r["test"]["paths"]).mean() for r in mine]
+            entry["tracking_error_mean"], entry["tracking_error_sem"] = mean_sem(per_run)
+        if mine[0]["heldout"] is not None:
+            held = cat("final_distance", "heldout")
+            entry["heldout_success"], entry["heldout_n"] = int(np.sum(held < SUCCESS_RADIUS)), len(held)
+        out[model] = entry
+    return out
+
+
+def markdown_table(task, summary):
+    rows = ["| model | ours | paper | final distance (mm) | path length (m) | collision steps "
+            "| held-out | episodes/run | train s/run |", "|" + " --- |" * 9]
+    for model, s in summary.items():
+        ours = (f"{s['tracking_error_mean'] * 1000:.2f} ± {s['tracking_error_sem'] * 1000:.2f} mm"
+                if task == "circle" else f"{s['success']}/{s['n']}")
+        held = f"{s['heldout_success']}/{s['heldout_n']}" if "heldout_n" in s else "-"
+        rows.append(f"| {model} | {ours} | {PAPER[task][model]} | "
+                    f"{s['final_distance_mean'] * 1000:.1f} ± {s['final_distance_sem'] * 1000:.1f}"
+                    f" | {s['path_length_mean']:.3f} ± {s['path_length_sem']:.3f} | "
+                    f"{s['collision_steps']} | {held} | {s['train_episodes']} | "
+                    f"{s['train_seconds']:.0f} |")
+    return "\n".join(rows)
+
+
+# ---------------------------------------------------------------------------------------
+# Figures (matplotlib's object API: no display needed)
+# ---------------------------------------------------------------------------------------
+COLORS = {"pd": "k", "cesn": "C0", "darc": "C3", "ppo": "C2", "ppo_k1": "C1"}
+
+
+def _figure(ncols=1, size=(4.2, 4.0)):
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(size[0] * ncols, size[1]), layout="constrained")
+    return fig, fig.subplots(1, ncols, squeeze=False)[0]
+
+
+def _workspace(ax, obstacle):
+    theta = np.linspace(0, 2 * np.pi, 200)
+    for r in (r2d.L1 + r2d.L2, abs(r2d.L1 - r2d.L2)):
+        ax.plot(r * np.cos(theta), r * np.sin(theta), color="0.8", lw=0.8)
+    if obstacle is not None:
+        from matplotlib.patches import Circle
+        ax.add_patch(Circle(obstacle.center, obstacle.radius, color="0.4", alpha=0.6))
+    ax.set_aspect("equal")
+    ax.set_xlim(-0.23, 0.23)
+    ax.set_ylim(-0.23, 0.23)
+
+
+def plot_targets(task, sets):
+    """The target sets of a task (paper Fig. 6a)."""
+    fig, (ax,) = _figure()
+    _workspace(ax, TASKS[task]["obstacle"])
+    style = {"train": ("o", "C0"), "interp": ("+", "C9"), "test": ("x", "C3"),
+             "heldout": ("^", "C1")}
+    for name, goals in sets.items():
+        g = goals.reshape(-1, 2)
+        if task == "circle":
+            ax.plot(g[:, 0], g[:, 1], "C3-", label="moving target")
+        else:
+            ax.scatter(g[:, 0], g[:, 1], s=14, marker=style[name][0], color=style[name][1],
+                       label=f"{name} ({len(g)})")
+    ax.legend(fontsize=7, loc="lower left")
+    ax.set_title(f"{task}: target sets")
+    return fig
+
+
+def plot_trajectories(task, runs, sets, n=10):
+    """Fingertip paths of the first n test goals, one panel per model (seed 0)."""
+    models = [m for m in MODELS if any(r["model"] == m for r in runs)]
+    fig, axes = _figure(len(models), (3.2, 3.2))
+    goals = sets["test"]
+    for ax, model in zip(axes, models):
+        run = next(r for r in runs if r["model"] == model)
+        _workspace(ax, TASKS[task]["obstacle"])
+        for i, path in enumerate(run["test"]["paths"][:n]):
+            ax.plot(path[:, 0], path[:, 1], color=f"C{i % 10}", lw=1)
+            g = goals[i].reshape(-1, 2)
+            ax.plot(g[:, 0], g[:, 1], "k--" if task == "circle" else "kx", lw=0.8, ms=5)
+        ax.set_title(model)
+    return fig
+
+
+def plot_bars(task, summary):
+    """Means with SEM bars (paper Fig. 5 / 7b)."""
+    keys = ([("tracking_error", "tracking error (mm)", 1000)] if task == "circle" else
+            [("final_distance", "final distance (mm)", 1000), ("path_length", "path length (m)", 1)])
+    fig, axes = _figure(len(keys), (4.0, 3.2))
+    models = list(summary)
+    for ax, (key, label, scale) in zip(axes, keys):
+        mean = [summary[m][key + "_mean"] * scale for m in models]
+        sem = [summary[m][key + "_sem"] * scale for m in models]
+        ax.bar(models, mean, yerr=sem, capsize=4, color=[COLORS[m] for m in models])
+        ax.set_ylabel(label)
+        ax.set_title(task)
+    return fig
+
+
+def plot_learning(task, runs):
+    """Mean training return per PPO update for the trained models, one line per seed."""
+    fig, (ax,) = _figure(1, (5.0, 3.2))
+    for r in runs:
+        if len(r["curve"]):
+            ax.plot(r["curve"][:, 0], r["curve"][:, 1], color=COLORS[r["model"]], lw=1,
+                    label=r["model"] if r["seed"] == 0 else None)
+    ax.set_xlabel("training episodes")
+    ax.set_ylabel("mean episode return")
+    ax.set_title(f"{task}: learning curves")
+    ax.legend(fontsize=8)
+    return fig
+
+
+# ---------------------------------------------------------------------------------------
+# One command: python darc.py [reach|obstacle|circle|all] [--quick] ...
+# ---------------------------------------------------------------------------------------
+def _run_job(job):
+    return run_model(*job)
+
+
+def run_task(task, quick=False, seeds=None, episodes=None, out="results", workers=2):
+    """Stage 1 and every model of a task; writes the figures, returns (summary, runs)."""
+    full = 1 if quick else 0
+    seeds = seeds or PROTOCOL[task]["seeds"][full]
+    episodes = episodes or PROTOCOL[task]["episodes"][full]
+    t0 = time.perf_counter()
+    sets = target_sets(task)
+    cesn, _ = fit_task_cesn(task, sets)
+    stage1 = {name: int(np.sum(evaluate(None, task if task != "circle" else "obstacle", goals,
+                                        cesn=cesn)["final_distance"] < SUCCESS_RADIUS))
+              for name, goals in sets.items()} if task != "circle" else {}
+    print(f"[{task}] CESN fitted in {time.perf_counter() - t0:.1f} s; success within 1 cm "
+          + ", ".join(f"{k} {v}/{len(sets[k])}" for k, v in stage1.items()), flush=True)
+    jobs = [(task, m, 0, 0, cesn, sets) for m in ("pd", "cesn")]
+    # Longest jobs first, so the two workers finish together.
+    jobs += [(task, m, s, episodes, cesn, sets) for m in ("ppo_k1", "darc", "ppo")
+             for s in range(seeds)]
+    if workers > 1:
+        with multiprocessing.get_context("fork").Pool(workers) as pool:
+            runs = pool.map(_run_job, jobs, chunksize=1)
+    else:
+        runs = [_run_job(job) for job in jobs]
+    summary = summarize(task, runs)
+    for name, fig in (("targets", plot_targets(task, sets)),
+                      ("trajectories", plot_trajectories(task, runs, sets)),
+                      ("bars", plot_bars(task, summary)), ("learning", plot_learning(task, runs))):
+        fig.savefig(os.path.join(out, f"{task}_{name}.png"), dpi=110)
+    summary_stage1 = {f"cesn_{k}": f"{v}/{len(sets[k])}" for k, v in stage1.items()}
+    print(f"\n## {task} ({seeds} seeds x {episodes} episodes; {time.perf_counter() - t0:.0f} s)"
+          f"\n\n{markdown_table(task, summary)}\n", flush=True)
+    return {**summary, "stage1": summary_stage1, "seconds": time.perf_counter() - t0}, runs
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description="Reproduce the DARC paper's experiments.")
+    parser.add_argument("task", nargs="?", default="all", choices=("all", *TASKS))
+    parser.add_argument("--quick", action="store_true", help="small budget, for smoke tests")
+    parser.add_argument("--seeds", type=int, help="training seeds per model")
+    parser.add_argument("--episodes", type=int, help="training episodes per run")
+    parser.add_argument("--out", default="results", help="directory for summary.json and PNGs")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                        help="parallel training processes")
+    args = parser.parse_args(argv)
+    if (args.seeds is not None and args.seeds < 1) or (args.episodes is not None
+                                                       and args.episodes < 1):
+        parser.error("--seeds and --episodes must be positive")
+    os.makedirs(args.out, exist_ok=True)
+    path = os.path.join(args.out, "summary.json")
+    summary = {}
+    if os.path.exists(path):   # running one task keeps the others' results
+        with open(path) as f:
+            summary = json.load(f)
+    t0 = time.perf_counter()
+    for task in (TASKS if args.task == "all" else [args.task]):
+        summary[task], _ = run_task(task, args.quick, args.seeds, args.episodes, args.out,
+                                    args.workers)
+        with open(path, "w") as f:
+            json.dump(summary, f, indent=1)
+    print(f"total {time.perf_counter() - t0:.0f} s; wrote {path} and the figures")
+    return summary
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -194,6 +194,10 @@ class Reacher2D:
     def target(self):
         return self._target.copy()
 
+    @target.setter
+    def target(self, p):    # a moving target (circle tracking) is moved between steps
+        self._target = _check_vector("target", p)
+
     def set_state(self, q, qdot):
         """Place the bodies at joint angles q with joint velocities qdot (velocities at the COGs)."""
         q, qdot = _check_vector("q", q), _check_vector("qdot", qdot)
@@ -334,28 +338,40 @@ def reference_trajectory(q0, waypoints, steps, speed=REF_SPEED, dt=DT):
 def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q):
     """Run the PD controller to each target; return the paper's data set D (Section 4.3).
 
+    targets: (n, 2) fixed targets, reached along a planned via-point path, or (n, steps, 2)
+    moving ones, tracked through their inverse kinematics at every step.
     One dict per episode with arrays context (T, 2) = target, trajectory (T, 4) =
     [tip_x, tip_y, u1, u2] (u the action in [-1, 1]), feedback (T, 4) = [q1, q2, qdot1, qdot2],
-    plus collisions (T,) bool and reference (T, 2), the PD set-point. Row t holds the feedback the controller saw and the action it
-    took at step t, and the fingertip that action produced."""
-    targets = np.atleast_2d(np.asarray(targets, float))
-    if targets.ndim != 2 or targets.shape[1] != 2 or len(targets) == 0:
-        raise ValueError(f"targets must have shape (n, 2) with n >= 1, got {targets.shape}")
+    plus collisions (T,) bool and reference (T, 2), the PD set-point. Row t holds the feedback
+    the controller saw and the action it took at step t, and the fingertip that action produced."""
+    targets = np.asarray(targets, float)
+    if targets.ndim == 1:
+        targets = targets[None]
+    moving = targets.ndim == 3
+    if (targets.shape[-1] != 2 or len(targets) == 0 or targets.ndim > 3
+            or (moving and targets.shape[1] != steps)):
+        raise ValueError(f"targets must have shape (n, 2) or (n, {steps}, 2) with n >= 1, "
+                         f"got {targets.shape}")
     env = Reacher2D(obstacle=obstacle, seed=seed)
     demos = []
     for target in targets:
-        env.reset(options={"target": target, "q": q0})
-        path = plan_path(env.q, inverse_kinematics(target), obstacle)
-        q_ref = reference_trajectory(env.q, path, steps,
-                                     REF_SPEED if obstacle is None else REF_SPEED_OBSTACLE)
+        context = target if moving else np.tile(target, (steps, 1))
+        env.reset(options={"target": context[0], "q": q0})
+        if moving:
+            q_ref = inverse_kinematics(context)
+        else:
+            path = plan_path(env.q, inverse_kinematics(target), obstacle)
+            q_ref = reference_trajectory(env.q, path, steps,
+                                         REF_SPEED if obstacle is None else REF_SPEED_OBSTACLE)
         fb, traj, hit = np.zeros((steps, 4)), np.zeros((steps, 4)), np.zeros(steps, bool)
         for t in range(steps):
+            env.target = context[t]
             fb[t] = np.concatenate([env.q, env.qdot])
             u = pd_action(env.q, env.qdot, q_ref[t])
             _, _, _, _, info = env.step(u)
             traj[t] = np.concatenate([env.fingertip, u])
             hit[t] = info["collision"]
-        demos.append({"context": np.tile(target, (steps, 1)), "trajectory": traj,
+        demos.append({"context": context.copy(), "trajectory": traj,
                       "feedback": fb, "collisions": hit, "reference": q_ref})
     return demos
 
