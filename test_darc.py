@@ -1,4 +1,5 @@
 """Tests for darc-numpy. Run with `python test_darc.py` (or `pytest test_darc.py`)."""
+import json
 import os
 import shutil
 import subprocess
@@ -478,6 +479,84 @@ def test_task_env_holds_action_and_rewards_match_hand_computation():
         assert np.isclose(info["path_length"][0], path)
     assert paid == 1      # the CESN alone reaches its training target; the perturbed one misses
 
+
+
+def test_collision_penalty_and_circle_terminal_reward_by_hand():
+    # Torque baseline (no CESN) swinging the arm through the obstacle: -10 per step in collision.
+    task = darc.TASKS["obstacle"]
+    goal = np.array([[0.17, 0.09]])
+    env = darc.TaskEnv("obstacle", goal, num_envs=1, k=5)
+    env.reset(goal_indices=[0])
+    arm = r2d.Reacher2D(obstacle=task["obstacle"])
+    arm.reset(options={"target": goal[0]})
+    hits = 0
+    for _ in range(4):
+        _, r, _, _, info = env.step(np.array([[1.0, -0.3]]), autoreset=False)
+        by_hand = 0.0
+        for _ in range(5):
+            arm.step(np.array([1.0, -0.3]))
+            d, hit = np.linalg.norm(arm.fingertip - goal[0]), arm.in_collision()
+            by_hand += -0.5 * d + 1.0 * (d < 0.005) - 10.0 * hit
+            hits += hit
+        assert np.isclose(r[0], by_hand)
+    assert hits > 0 and info["collision_steps"].sum() <= hits
+    # Circle: the terminal reward of the last decision is c - eta * (mean distance to the target).
+    goals = darc.circle_goals()
+    env = darc.TaskEnv("circle", goals, num_envs=1, k=5)
+    env.reset(goal_indices=[0])
+    distances, total = [], 0.0
+    for _ in range(60):
+        _, r, done, _, info = env.step(np.array([[0.0, 0.0]]), autoreset=False)
+        tips = info["tips"][:, 0]
+        t0 = len(distances)
+        distances.extend(np.linalg.norm(tips - goals[0, t0:t0 + 5], axis=1))
+        total += r[0]
+    assert done[0]
+    d = np.array(distances)
+    running = np.sum(-0.01 * d + 0.01 * (d < 0.005) - 10.0 * 0)
+    assert np.isclose(total, running + 10.0 - 100.0 * d.mean())
+
+
+def test_circle_goals_follow_the_circle_and_target_sets_are_sound():
+    g = darc.circle_goals(300)[0]
+    assert g.shape == (300, 2)
+    assert np.allclose(np.linalg.norm(g - [0.0, 0.11], axis=1), 0.07)
+    step = np.diff(np.unwrap(np.arctan2(g[:, 1] - 0.11, g[:, 0])))
+    assert np.allclose(step, 2 * np.pi / 300) and np.allclose(g[-1], [0.0, 0.04])
+    for task in ("reach", "obstacle"):
+        sets = darc.target_sets(task)
+        n = {k: len(v) for k, v in sets.items()}
+        assert n["test"] == n["heldout"] == 64 and n["train"] == (50 if task == "reach" else 80)
+        assert not darc.in_region(sets["test"]).any() and not darc.in_region(sets["heldout"]).any()
+        assert darc.in_region(sets["train"]).all()
+        assert np.min(np.linalg.norm(sets["test"][:, None] - sets["heldout"][None], axis=2)) > 0
+        pd = darc.evaluate_pd(task, sets["test"])
+        assert np.all(pd["final_distance"] < 0.01) and pd["collision_steps"].sum() == 0
+    obstacle = darc.TASKS["obstacle"]["obstacle"]
+    assert np.all(np.linalg.norm(sets["train"] - obstacle.center, axis=1) > obstacle.radius)
+
+
+def test_darc_all_quick_runs_end_to_end(tmp_path):
+    # The README's main command at its smoke-test budget, in a fresh process.
+    out = tmp_path / "results"
+    run = subprocess.run([sys.executable, "darc.py", "all", "--quick", "--out", str(out)],
+                         cwd=HERE, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) == {"reach", "obstacle", "circle"}
+    keys = {"success", "n", "final_distance_mean", "final_distance_sem", "path_length_mean",
+            "path_length_sem", "collision_steps", "train_episodes", "train_seconds"}
+    for task, models in summary.items():
+        for model in ("pd", "cesn", "darc", "ppo", "ppo_k1"):
+            assert keys <= set(models[model]), (task, model)
+        assert models["pd"]["n"] == (1 if task == "circle" else 64)
+    assert summary["reach"]["darc"]["heldout_n"] == 64
+    assert "tracking_error_sem" in summary["circle"]["darc"]
+    assert len(list(out.glob("*.png"))) == 12
+    assert "| darc |" in run.stdout
+    bad = subprocess.run([sys.executable, "darc.py", "reach", "--episodes", "0"], cwd=HERE,
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and "must be positive" in bad.stderr
 
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__, "-q"] + sys.argv[1:]))
