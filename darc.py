@@ -209,13 +209,13 @@ class CESN:
 # Tasks (paper Sections 4-5, rewards of Eq. 5 and Table 3)
 # ---------------------------------------------------------------------------------------
 OBSTACLE = r2d.Obstacle((0.15, 0.05), 0.02)
-TASKS = {   # steps per episode, decision period k, reward constants of Table 3
+TASKS = {   # steps per episode, decision period k, reward constants of Table 3, PPO overrides
     "reach":    dict(steps=50, k=25, alpha=-1.0, beta=2.0, gamma=100.0, c=100.0, eta=None,
-                     obstacle=None),
+                     obstacle=None, ppo={}),
     "obstacle": dict(steps=100, k=5, alpha=-0.5, beta=1.0, gamma=100.0, c=100.0, eta=None,
-                     obstacle=OBSTACLE),
+                     obstacle=OBSTACLE, ppo=dict(gamma=0.99, gae_lambda=0.95, init_log_std=-2.0)),
     "circle":   dict(steps=300, k=5, alpha=-0.01, beta=0.01, gamma=None, c=10.0, eta=100.0,
-                     obstacle=OBSTACLE),
+                     obstacle=OBSTACLE, ppo=dict(gamma=0.99, gae_lambda=0.95, init_log_std=-2.0)),
 }
 STAY_RADIUS, SUCCESS_RADIUS, COLLISION_PENALTY = 0.005, 0.01, -10.0
 CONTEXT_RANGE = 0.2   # m: DARC's action a in [-1, 1]^2 sets the context c = target + 0.2 a
@@ -353,9 +353,10 @@ def evaluate(policy, task, goals, cesn=None, k=None):
 # ---------------------------------------------------------------------------------------
 # Stage 2: PPO learns the context (DARC) or the torques (the PPO baseline)
 # ---------------------------------------------------------------------------------------
-# Shared by DARC and the PPO baseline at the task's period k. An episode has only a few
+# Shared by DARC and the PPO baseline at the task's period k. A reaching episode has two
 # decisions, so returns are Monte Carlo (gamma = lambda = 1) and updates come often (rollouts
 # of 4 decisions per env, 30 epochs); the small initial std explores around the CESN alone.
+# Tasks with 20-60 decisions discount and use GAE instead (TASKS[task]["ppo"]).
 PPO_CONFIG = dict(hidden=(64, 64), rollout_steps=256, epochs=30, minibatch_size=64,
                   gamma=1.0, gae_lambda=1.0, lr_actor=1e-3, lr_critic=1e-3, init_log_std=-1.5)
 # PPO acting every step (k = 1) gets the standard dense-control setting of ppo_numpy.
@@ -369,7 +370,8 @@ def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, log_eve
     """Train PPO on the task for `episodes` episodes: DARC if cesn is given, else the torque
     baseline. Returns the agent and its history (one entry per PPO update)."""
     env = TaskEnv(task, goals, num_envs=num_envs, cesn=cesn, k=k, seed=seed)
-    config = {**(PPO_CONFIG if env.k > 1 else PPO_K1_CONFIG), **ppo_kw}
+    config = {**(PPO_CONFIG if env.k > 1 else PPO_K1_CONFIG),
+              **(env.task["ppo"] if env.k > 1 else {}), **ppo_kw}
     agent = ppo.PPO(r2d.OBS_DIM, r2d.ACT_DIM, seed=seed, **config)
     history = agent.learn(env, episodes * (env.steps // env.k), callback=callback,
                           log_every=log_every, seed=seed)
@@ -464,7 +466,7 @@ PAPER = {   # the paper's results, to print beside ours
 PROTOCOL = {   # training seeds and episodes per training run: (full, --quick)
     "reach": dict(seeds=(2, 1), episodes=(20000, 300)),
     "obstacle": dict(seeds=(4, 1), episodes=(5000, 150)),
-    "circle": dict(seeds=(3, 1), episodes=(1500, 40)),
+    "circle": dict(seeds=(3, 1), episodes=(1000, 40)),
 }
 MODELS = ("pd", "cesn", "darc", "ppo", "ppo_k1")
 
