@@ -211,11 +211,11 @@ class CESN:
 OBSTACLE = r2d.Obstacle((0.15, 0.05), 0.02)
 TASKS = {   # steps per episode, decision period k, reward constants of Table 3, PPO overrides
     "reach":    dict(steps=50, k=25, alpha=-1.0, beta=2.0, gamma=100.0, c=100.0, eta=None,
-                     obstacle=None, ppo={}),
+                     obstacle=None, ppo="short"),
     "obstacle": dict(steps=100, k=5, alpha=-0.5, beta=1.0, gamma=100.0, c=100.0, eta=None,
-                     obstacle=OBSTACLE, ppo=dict(gamma=0.99, gae_lambda=0.95, init_log_std=-2.0)),
+                     obstacle=OBSTACLE, ppo="long"),
     "circle":   dict(steps=300, k=5, alpha=-0.01, beta=0.01, gamma=None, c=10.0, eta=100.0,
-                     obstacle=OBSTACLE, ppo=dict(gamma=0.99, gae_lambda=0.95, init_log_std=-2.0)),
+                     obstacle=OBSTACLE, ppo="long"),
 }
 STAY_RADIUS, SUCCESS_RADIUS, COLLISION_PENALTY = 0.005, 0.01, -10.0
 CONTEXT_RANGE = 0.2   # m: DARC's action a in [-1, 1]^2 sets the context c = target + 0.2 a
@@ -353,16 +353,20 @@ def evaluate(policy, task, goals, cesn=None, k=None):
 # ---------------------------------------------------------------------------------------
 # Stage 2: PPO learns the context (DARC) or the torques (the PPO baseline)
 # ---------------------------------------------------------------------------------------
-# Shared by DARC and the PPO baseline at the task's period k. A reaching episode has two
-# decisions, so returns are Monte Carlo (gamma = lambda = 1) and updates come often (rollouts
-# of 4 decisions per env, 30 epochs); the small initial std explores around the CESN alone.
-# Tasks with 20-60 decisions discount and use GAE instead (TASKS[task]["ppo"]).
-PPO_CONFIG = dict(hidden=(64, 64), rollout_steps=256, epochs=30, minibatch_size=64,
-                  gamma=1.0, gae_lambda=1.0, lr_actor=1e-3, lr_critic=1e-3, init_log_std=-1.5)
-# PPO acting every step (k = 1) gets the standard dense-control setting of ppo_numpy.
-PPO_K1_CONFIG = dict(hidden=(64, 64), rollout_steps=2048, epochs=10, minibatch_size=64,
-                     gamma=0.99, gae_lambda=0.95, lr_actor=3e-4, lr_critic=3e-4,
-                     init_log_std=-0.5)
+# PPO settings, shared by DARC and the PPO baseline of a task (same period k, same reward,
+# same episodes). "short": a reaching episode has two decisions, so returns are Monte Carlo
+# (gamma = lambda = 1), updates come often (4 decisions per env, 30 epochs) and a small initial
+# std explores around the CESN alone. "long" (20-60 decisions): discounting, GAE and CleanRL's
+# slower, steadier updates; the faster ones drove the obstacle policy to a no-collision,
+# no-reach optimum within 500 episodes. "k1": PPO acting every step, CleanRL's defaults.
+PPO_CONFIGS = {
+    "short": dict(hidden=(64, 64), rollout_steps=256, epochs=30, minibatch_size=64,
+                  gamma=1.0, gae_lambda=1.0, lr_actor=1e-3, lr_critic=1e-3, init_log_std=-1.5),
+    "long": dict(hidden=(64, 64), rollout_steps=2048, epochs=10, minibatch_size=64,
+                 gamma=0.99, gae_lambda=0.95, lr_actor=3e-4, lr_critic=3e-4, init_log_std=-2.0),
+    "k1": dict(hidden=(64, 64), rollout_steps=2048, epochs=10, minibatch_size=64,
+               gamma=0.99, gae_lambda=0.95, lr_actor=3e-4, lr_critic=3e-4, init_log_std=-0.5),
+}
 
 
 def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, log_every=5,
@@ -370,8 +374,7 @@ def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, log_eve
     """Train PPO on the task for `episodes` episodes: DARC if cesn is given, else the torque
     baseline. Returns the agent and its history (one entry per PPO update)."""
     env = TaskEnv(task, goals, num_envs=num_envs, cesn=cesn, k=k, seed=seed)
-    config = {**(PPO_CONFIG if env.k > 1 else PPO_K1_CONFIG),
-              **(env.task["ppo"] if env.k > 1 else {}), **ppo_kw}
+    config = {**PPO_CONFIGS[env.task["ppo"] if env.k > 1 else "k1"], **ppo_kw}
     agent = ppo.PPO(r2d.OBS_DIM, r2d.ACT_DIM, seed=seed, **config)
     history = agent.learn(env, episodes * (env.steps // env.k), callback=callback,
                           log_every=log_every, seed=seed)
@@ -438,8 +441,11 @@ def target_sets(task):
         far = far[clears(far, obstacle, 0.01)]
         train = np.vstack([train, far[np.linspace(0, len(far) - 1, 80 - len(train)).astype(int)]])
         interp = interp[clears(interp, obstacle, 0.01)]
-    return {"train": train, "interp": interp, "test": extrapolated_targets(64, 0, obstacle),
-            "heldout": extrapolated_targets(64, 1, obstacle)}
+    # With the obstacle, the extrapolated targets lie in the sector the obstacle shadows.
+    degrees = (-45.0, 150.0) if obstacle is None else (-30.0, 75.0)
+    return {"train": train, "interp": interp,
+            "test": extrapolated_targets(64, 0, obstacle, degrees=degrees),
+            "heldout": extrapolated_targets(64, 1, obstacle, degrees=degrees)}
 
 
 def fit_task_cesn(task, sets, augment=AUGMENT, seed=0, **config):
