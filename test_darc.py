@@ -558,5 +558,25 @@ def test_darc_all_quick_runs_end_to_end(tmp_path):
                          capture_output=True, text=True)
     assert bad.returncode != 0 and "must be positive" in bad.stderr
 
+
+def test_demo_notebook_runs_headless_in_quick_mode(tmp_path):
+    import nbclient   # from requirements-dev.txt
+    import nbformat
+    nb = nbformat.read(os.path.join(HERE, "demo.ipynb"), as_version=4)
+    saved = dict(os.environ)
+    os.environ["DARC_QUICK"] = "1"
+    os.environ.pop("MPLBACKEND", None)    # the kernel's own inline backend renders the figures
+    try:   # run from a copy of the project so the notebook's outputs never touch results/
+        for name in ("darc.py", "reacher2d.py", "ppo_numpy.py"):
+            shutil.copy(os.path.join(HERE, name), tmp_path)
+        nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
+                                resources={"metadata": {"path": str(tmp_path)}}).execute()
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
+              if o.output_type == "error"]
+    assert not errors
+
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__, "-q"] + sys.argv[1:]))
