@@ -713,13 +713,15 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="small budget, for smoke tests")
     parser.add_argument("--seeds", type=int, help="training seeds per model")
     parser.add_argument("--episodes", type=int, help="training episodes per run")
-    parser.add_argument("--out", default="results", help="directory for summary.json and PNGs")
+    parser.add_argument("--out", help="directory for summary.json and the figures "
+                        "(default results/, or results/quick/ with --quick)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="parallel training processes")
     args = parser.parse_args(argv)
     if (args.seeds is not None and args.seeds < 1) or (args.episodes is not None
                                                        and args.episodes < 1):
         parser.error("--seeds and --episodes must be positive")
+    args.out = args.out or ("results/quick" if args.quick else "results")
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, "summary.json")
     summary = {}
