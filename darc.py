@@ -408,6 +408,7 @@ def polar_grid(radii, degrees):
 
 
 def in_region(p, region=DEMO_REGION):
+    """True where target p lies in the annular sector `region` (radii in m, angles in deg)."""
     (r0, r1), (a0, a1) = region
     r, a = np.linalg.norm(p, axis=-1), np.degrees(np.arctan2(p[..., 1], p[..., 0]))
     return (r0 <= r) & (r <= r1) & (a0 <= a) & (a <= a1)
@@ -676,17 +677,18 @@ def _run_job(job):
 
 def run_task(task, quick=False, seeds=None, episodes=None, out="results", workers=2):
     """Stage 1 and every model of a task; writes the figures, returns (summary, runs)."""
-    full = 1 if quick else 0
-    seeds = seeds or PROTOCOL[task]["seeds"][full]
-    episodes = episodes or PROTOCOL[task]["episodes"][full]
+    budget = 1 if quick else 0       # index into PROTOCOL's (full, quick) pairs
+    seeds = seeds or PROTOCOL[task]["seeds"][budget]
+    episodes = episodes or PROTOCOL[task]["episodes"][budget]
     t0 = time.perf_counter()
     sets = target_sets(task)
     cesn, _ = fit_task_cesn(task, sets)
-    stage1 = {name: int(np.sum(evaluate(None, task if task != "circle" else "obstacle", goals,
-                                        cesn=cesn)["final_distance"] < SUCCESS_RADIUS))
-              for name, goals in sets.items()} if task != "circle" else {}
-    print(f"[{task}] CESN fitted in {time.perf_counter() - t0:.1f} s; success within 1 cm "
-          + ", ".join(f"{k} {v}/{len(sets[k])}" for k, v in stage1.items()), flush=True)
+    stage1 = {}   # the CESN alone on each target set (circle tracking has only its one goal)
+    for name, goals in sets.items() if task != "circle" else ():
+        hits = np.sum(evaluate(None, task, goals, cesn=cesn)["final_distance"] < SUCCESS_RADIUS)
+        stage1[f"cesn_{name}"] = f"{hits}/{len(goals)}"
+    print(f"[{task}] CESN fitted in {time.perf_counter() - t0:.1f} s; success within 1 cm: "
+          + ", ".join(f"{k} {v}" for k, v in stage1.items()), flush=True)
     jobs = [(task, m, 0, 0, cesn, sets) for m in ("pd", "cesn")]
     # Longest jobs first, so the two workers finish together.
     jobs += [(task, m, s, episodes, cesn, sets) for m in ("ppo_k1", "darc", "ppo")
@@ -701,10 +703,9 @@ def run_task(task, quick=False, seeds=None, episodes=None, out="results", worker
                       ("trajectories", plot_trajectories(task, runs, sets)),
                       ("bars", plot_bars(task, summary)), ("learning", plot_learning(task, runs))):
         fig.savefig(os.path.join(out, f"{task}_{name}.png"), dpi=110)
-    summary_stage1 = {f"cesn_{k}": f"{v}/{len(sets[k])}" for k, v in stage1.items()}
     print(f"\n## {task} ({seeds} seeds x {episodes} episodes; {time.perf_counter() - t0:.0f} s)"
           f"\n\n{markdown_table(task, summary)}\n", flush=True)
-    return {**summary, "stage1": summary_stage1, "seconds": time.perf_counter() - t0}, runs
+    return {**summary, "stage1": stage1, "seconds": time.perf_counter() - t0}, runs
 
 
 def main(argv=None):
