@@ -518,11 +518,12 @@ def run_model(task, model, seed, episodes, cesn, sets):
         net, k = (cesn if model == "darc" else None), (1 if model == "ppo_k1" else None)
 
         def progress(agent, entry):
-            if np.isfinite(entry["mean_return"]):   # NaN: no episode ended in this update
-                curve.append((entry["episodes"], entry["mean_return"]))
-            if len(curve) % 20 == 0 and curve and curve[-1][0] == entry["episodes"]:
+            if not np.isfinite(entry["mean_return"]):
+                return                      # no episode ended in this update
+            curve.append((entry["episodes"], entry["mean_return"]))
+            if len(curve) % 20 == 0:
                 print(f"  {task:8s} {model:6s} seed {seed}  episodes {entry['episodes']:6d}"
-                      f"/{episodes}  mean return {curve[-1][1]:8.2f}  "
+                      f"/{episodes}  mean return {entry['mean_return']:8.2f}  "
                       f"{time.perf_counter() - t0:6.1f} s", flush=True)
 
         agent, _ = train(task, sets["test"], episodes, cesn=net, k=k, seed=seed, log_every=0,
