@@ -593,7 +593,8 @@ def _figure(ncols=1, size=(4.2, 4.0)):
     return fig, fig.subplots(1, ncols, squeeze=False)[0]
 
 
-def _workspace(ax, obstacle):
+def draw_workspace(ax, obstacle):
+    """The reachable annulus (grey rings) and the obstacle, on equal axes."""
     theta = np.linspace(0, 2 * np.pi, 200)
     for r in (r2d.L1 + r2d.L2, abs(r2d.L1 - r2d.L2)):
         ax.plot(r * np.cos(theta), r * np.sin(theta), color="0.8", lw=0.8)
@@ -608,7 +609,7 @@ def _workspace(ax, obstacle):
 def plot_targets(task, sets):
     """The target sets of a task (paper Fig. 6a)."""
     fig, (ax,) = _figure()
-    _workspace(ax, TASKS[task]["obstacle"])
+    draw_workspace(ax, TASKS[task]["obstacle"])
     style = {"train": ("o", "C0"), "interp": ("+", "C9"), "test": ("x", "C3"),
              "heldout": ("^", "C1")}
     for name, goals in sets.items():
@@ -630,7 +631,7 @@ def plot_trajectories(task, runs, sets, n=10):
     goals = sets["test"]
     for ax, model in zip(axes, models):
         run = next(r for r in runs if r["model"] == model)
-        _workspace(ax, TASKS[task]["obstacle"])
+        draw_workspace(ax, TASKS[task]["obstacle"])
         for i, path in enumerate(run["test"]["paths"][:n]):
             ax.plot(path[:, 0], path[:, 1], color=f"C{i % 10}", lw=1)
             g = goals[i].reshape(-1, 2)
