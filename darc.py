@@ -363,15 +363,14 @@ def evaluate(policy, task, goals, cesn=None, k=None):
 # no-reach optimum within 500 episodes. "track": "long" exploring less, since the CESN alone
 # already tracks the circle to about 1 cm (initial std 0.05 instead of 0.14: 8.4 mm against
 # 15.4 mm after 2000 and 1000 episodes, one seed). "k1": PPO acting every step, CleanRL's defaults.
+_CLEANRL = dict(hidden=(64, 64), rollout_steps=2048, epochs=10, minibatch_size=64,
+                gamma=0.99, gae_lambda=0.95, lr_actor=3e-4, lr_critic=3e-4)
 PPO_CONFIGS = {
-    "short": dict(hidden=(64, 64), rollout_steps=256, epochs=30, minibatch_size=64,
-                  gamma=1.0, gae_lambda=1.0, lr_actor=1e-3, lr_critic=1e-3, init_log_std=-1.5),
-    "long": dict(hidden=(64, 64), rollout_steps=2048, epochs=10, minibatch_size=64,
-                 gamma=0.99, gae_lambda=0.95, lr_actor=3e-4, lr_critic=3e-4, init_log_std=-2.0),
-    "track": dict(hidden=(64, 64), rollout_steps=2048, epochs=10, minibatch_size=64,
-                  gamma=0.99, gae_lambda=0.95, lr_actor=3e-4, lr_critic=3e-4, init_log_std=-3.0),
-    "k1": dict(hidden=(64, 64), rollout_steps=2048, epochs=10, minibatch_size=64,
-               gamma=0.99, gae_lambda=0.95, lr_actor=3e-4, lr_critic=3e-4, init_log_std=-0.5),
+    "short": {**_CLEANRL, "rollout_steps": 256, "epochs": 30, "gamma": 1.0, "gae_lambda": 1.0,
+              "lr_actor": 1e-3, "lr_critic": 1e-3, "init_log_std": -1.5},
+    "long": {**_CLEANRL, "init_log_std": -2.0},
+    "track": {**_CLEANRL, "init_log_std": -3.0},
+    "k1": {**_CLEANRL, "init_log_std": -0.5},
 }
 
 
@@ -459,16 +458,14 @@ def target_sets(task):
             "heldout": extrapolated_targets(64, 1, obstacle, degrees=degrees)}
 
 
-def fit_task_cesn(task, sets, augment=AUGMENT, seed=0, **config):
+def fit_task_cesn(task, augment=AUGMENT, seed=0, **config):
     """Stage 1: PD demonstrations of the task's training targets -> a fitted CESN with context
     (the target) and feedback (q, qdot). Circle tracking reuses the obstacle task's CESN."""
     source = "obstacle" if task == "circle" else task
-    if task == "circle":
-        sets = target_sets(source)
-    demos = r2d.collect_demonstrations(sets["train"], TASKS[source]["steps"],
+    demos = r2d.collect_demonstrations(target_sets(source)["train"], TASKS[source]["steps"],
                                        TASKS[source]["obstacle"])
     cesn = CESN(2, 4, 4, seed=seed, **{**CESN_CONFIG, **config})
-    return cesn.fit(demos, augment=augment, seed=seed), demos
+    return cesn.fit(demos, augment=augment, seed=seed)
 
 
 # ---------------------------------------------------------------------------------------
@@ -538,7 +535,8 @@ def run_model(task, model, seed, episodes, cesn, sets):
 
 def mean_sem(x):
     x = np.asarray(x, float).ravel()
-    return float(x.mean()), float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else 0.0
+    sem = x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else 0.0
+    return float(x.mean()), float(sem)
 
 
 def summarize(task, runs):
@@ -673,10 +671,6 @@ def plot_learning(task, runs):
 # ---------------------------------------------------------------------------------------
 # One command: python darc.py [reach|obstacle|circle|all] [--quick] ...
 # ---------------------------------------------------------------------------------------
-def _run_job(job):
-    return run_model(*job)
-
-
 def run_task(task, quick=False, seeds=None, episodes=None, out="results", workers=2):
     """Stage 1 and every model of a task; writes the figures, returns (summary, runs)."""
     budget = 1 if quick else 0       # index into PROTOCOL's (full, quick) pairs
@@ -684,7 +678,7 @@ def run_task(task, quick=False, seeds=None, episodes=None, out="results", worker
     episodes = episodes or PROTOCOL[task]["episodes"][budget]
     t0 = time.perf_counter()
     sets = target_sets(task)
-    cesn, _ = fit_task_cesn(task, sets)
+    cesn = fit_task_cesn(task)
     stage1 = {}   # the CESN alone on each target set (circle tracking has only its one goal)
     for name, goals in sets.items() if task != "circle" else ():
         hits = np.sum(evaluate(None, task, goals, cesn=cesn)["final_distance"] < SUCCESS_RADIUS)
@@ -697,9 +691,9 @@ def run_task(task, quick=False, seeds=None, episodes=None, out="results", worker
              for s in range(seeds)]
     if workers > 1:
         with multiprocessing.get_context("fork").Pool(workers) as pool:
-            runs = pool.map(_run_job, jobs, chunksize=1)
+            runs = pool.starmap(run_model, jobs, chunksize=1)
     else:
-        runs = [_run_job(job) for job in jobs]
+        runs = [run_model(*job) for job in jobs]
     summary = summarize(task, runs)
     for name, fig in (("targets", plot_targets(task, sets)),
                       ("trajectories", plot_trajectories(task, runs, sets)),
