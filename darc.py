@@ -263,24 +263,23 @@ class TaskEnv:
             raise ValueError(f"goals must have shape (n, 2) or (n, {self.steps}, 2)")
         self.goals, self.cesn, self.num_envs = goals, cesn, num_envs
         self.rng = np.random.default_rng(seed)
-        self.arms = [r2d.Reacher2D(obstacle=self.task["obstacle"]) for _ in range(num_envs)]
+        self.arms = r2d.Reacher2DVec(num_envs, obstacle=self.task["obstacle"])
         self.goal_index = np.zeros(num_envs, int)
         self.t = np.zeros(num_envs, int)
-        self.tip = np.zeros((num_envs, 2))
         self.path_length, self.error_sum = np.zeros(num_envs), np.zeros(num_envs)
 
-    def _start(self, i, goal_index):
-        self.goal_index[i], self.t[i] = goal_index, 0
-        self.arms[i].reset(options={"target": self.goals[goal_index, 0]})
-        self.tip[i], self.path_length[i], self.error_sum[i] = self.arms[i].fingertip, 0.0, 0.0
+    def _start(self, mask, goal_indices):
+        """Start new episodes in the envs of mask, at the given goals."""
+        self.goal_index[mask], self.t[mask] = goal_indices, 0
+        self.arms.reset(options={"target": self.goals[self.goal_index, 0], "reset_mask": mask})
+        self.path_length[mask], self.error_sum[mask] = 0.0, 0.0
         if self.cesn is not None:
-            self.cesn.x[i] = 0.0
+            self.cesn.x[mask] = 0.0
 
     def _obs(self):
-        q = np.array([arm.q for arm in self.arms])
-        qdot = np.array([arm.qdot for arm in self.arms])
+        q = self.arms.q
         goal = self.goals[self.goal_index, np.minimum(self.t, self.steps - 1)]
-        return np.hstack([np.cos(q), np.sin(q), q, qdot, goal, self.tip])
+        return np.hstack([np.cos(q), np.sin(q), q, self.arms.qdot, goal, self.arms.fingertip])
 
     def reset(self, seed=None, goal_indices=None):
         if seed is not None:
@@ -289,8 +288,7 @@ class TaskEnv:
             self.cesn.reset(self.num_envs)
         if goal_indices is None:
             goal_indices = self.rng.integers(len(self.goals), size=self.num_envs)
-        for i, g in enumerate(goal_indices):
-            self._start(i, g)
+        self._start(np.ones(self.num_envs, bool), goal_indices)
         return self._obs(), {}
 
     def step(self, action, autoreset=True):
@@ -298,24 +296,20 @@ class TaskEnv:
         if a.shape != (self.num_envs, 2) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite with shape ({self.num_envs}, 2)")
         reward, hits, tips = np.zeros(self.num_envs), np.zeros(self.num_envs, int), []
-        rows = np.arange(self.num_envs)
         for _ in range(self.k):
             goal = self.goals[self.goal_index, self.t]
             if self.cesn is None:
                 u = a
             else:
-                f = np.array([np.concatenate([arm.q, arm.qdot]) for arm in self.arms])
-                y = self.cesn.step(goal + CONTEXT_RANGE * a, f if self.cesn.n_feedback else None)
-                u = np.clip(y[:, 2:4], -1.0, 1.0)
-            hit = np.zeros(self.num_envs, bool)
-            for i, arm in enumerate(self.arms):
-                arm.step(u[i])
-                hit[i] = arm.in_collision()
-            tip = np.array([arm.fingertip for arm in self.arms])
+                f = np.hstack([self.arms.q, self.arms.qdot]) if self.cesn.n_feedback else None
+                u = np.clip(self.cesn.step(goal + CONTEXT_RANGE * a, f)[:, 2:4], -1.0, 1.0)
+            before = self.arms.fingertip
+            _, _, _, _, info = self.arms.step(u)
+            tip, hit = self.arms.fingertip, info["collision"]
             distance = np.linalg.norm(tip - goal, axis=1)
-            self.path_length += np.linalg.norm(tip - self.tip, axis=1)
+            self.path_length += np.linalg.norm(tip - before, axis=1)
             self.error_sum += distance
-            self.tip, self.t = tip, self.t + 1
+            self.t += 1
             reward += running_reward(self.task, distance, hit)
             hits += hit
             tips.append(tip)
@@ -327,8 +321,7 @@ class TaskEnv:
         obs = self._obs()
         if done.any() and autoreset:
             info["final_obs"] = np.where(done[:, None], obs, np.nan)
-            for i in rows[done]:
-                self._start(i, self.rng.integers(len(self.goals)))
+            self._start(done, self.rng.integers(len(self.goals), size=int(done.sum())))
             obs = self._obs()
         return obs, reward, done, np.zeros(self.num_envs, bool), info
 
@@ -339,7 +332,7 @@ def evaluate(policy, task, goals, cesn=None, k=None):
     collision_steps, return, and the fingertip paths (n, steps + 1, 2)."""
     env = TaskEnv(task, goals, num_envs=len(goals), cesn=cesn, k=k)
     obs, _ = env.reset(goal_indices=np.arange(len(goals)))
-    paths, total = [env.tip[None].copy()], np.zeros(len(goals))
+    paths, total = [env.arms.fingertip[None]], np.zeros(len(goals))
     collisions = np.zeros(len(goals), int)
     for _ in range(env.steps // env.k):
         action = np.zeros((len(goals), 2)) if policy is None else policy(obs)

@@ -20,6 +20,11 @@ import numpy as np
 LOG_2PI = np.log(2 * np.pi)
 
 
+def clip(a, low, high):
+    """np.clip(a, low, high), bit for bit, at a third of its call overhead (it runs every step)."""
+    return np.minimum(np.maximum(a, low), high)
+
+
 # ---------------------------------------------------------------------------------------
 # A tanh MLP with a hand-written backward pass
 # ---------------------------------------------------------------------------------------
@@ -109,8 +114,10 @@ class RunningMeanStd:
 
     def update(self, x):
         n = x.shape[0]
-        m = x.sum(axis=0) / n                  # np.mean/np.var cost more than the math here
-        v = ((x - m) ** 2).sum(axis=0) / n
+        # x.sum(axis=0) and np.mean/np.var compute the same, with more overhead per call: this
+        # runs at every environment step.
+        m = np.add.reduce(x, 0) / n
+        v = np.add.reduce((x - m) ** 2, 0) / n
         delta, total = m - self.mean, self.count + n
         self.mean = self.mean + delta * n / total
         self.var = (self.var * self.count + v * n + delta ** 2 * self.count * n / total) / total
@@ -242,7 +249,7 @@ class PPO:
     def normalize(self, obs):
         if not self.normalize_obs:
             return obs
-        return np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8), -10, 10)
+        return clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8), -10.0, 10.0)
 
     def act(self, obs, deterministic=True):
         """The policy's action for one observation (obs_dim,) or a batch (n, obs_dim):
@@ -330,15 +337,14 @@ class PPO:
         n_updates = max(1, total_steps // (T * n_env))
         history, episodes, t_start = [], 0, time.perf_counter()
         buf = {k: np.zeros((T, n_env) + s) for k, s in
-               (("obs", (self.obs_dim,)), ("act", (self.act_dim,)), ("logp", ()), ("rew", ()),
-                ("val", ()), ("end_val", ()), ("end", ()))}
+               (("obs", (self.obs_dim,)), ("act", (self.act_dim,)), ("eps", (self.act_dim,)),
+                ("rew", ()), ("val", ()), ("end_val", ()), ("end", ()))}
         for update in range(n_updates):
             if self.anneal_lr:
                 frac = 1.0 - update / n_updates
                 self.actor_opt.lr, self.critic_opt.lr = frac * self.lr_actor, frac * self.lr_critic
             finished, t0 = [], time.perf_counter()
             std = np.exp(self.log_std)     # fixed during a rollout
-            logp_const = -np.sum(self.log_std) - 0.5 * self.act_dim * LOG_2PI
             for t in range(T):
                 if self.normalize_obs:
                     self.obs_rms.update(obs)
@@ -346,11 +352,13 @@ class PPO:
                 mean = self.actor.forward(x)[0]
                 eps = self.rng.standard_normal(mean.shape)
                 act = mean + std * eps
-                buf["obs"][t], buf["act"][t] = x, act
-                buf["logp"][t] = -0.5 * np.sum(eps ** 2, axis=1) + logp_const
+                buf["obs"][t], buf["act"][t], buf["eps"][t] = x, act, eps
                 buf["val"][t] = self.critic.forward(x)[0][:, 0]
-                obs, rew, term, trunc, info = venv.step(np.clip(act, -1.0, 1.0))
-                obs, rew = self._check_obs(obs), np.asarray(rew, dtype=float)
+                obs, rew, term, trunc, info = venv.step(clip(act, -1.0, 1.0))
+                obs, rew = np.asarray(obs, dtype=float), np.asarray(rew, dtype=float)
+                if obs.shape != (n_env, self.obs_dim):
+                    raise ValueError(f"env.step returned observations of shape {obs.shape}, "
+                                     f"expected ({n_env}, {self.obs_dim})")
                 ep_return += rew
                 if self.scale_rewards:
                     ep_disc_return = ep_disc_return * self.gamma + rew
@@ -358,22 +366,29 @@ class PPO:
                     rew = rew / np.sqrt(self.ret_rms.var + 1e-8)
                 end = term | trunc
                 if end.any():   # the value after an episode's last step: 0, or V(final obs)
-                    final = info["final_obs"][end]
-                    buf["end_val"][t, end] = np.where(term[end], 0.0, self.value(final))
+                    final = self.normalize(info["final_obs"][end])
+                    buf["end_val"][t, end] = np.where(term[end], 0.0,
+                                                      self.critic.forward(final)[0][:, 0])
                     finished.extend(ep_return[end])
                     ep_return[end], ep_disc_return[end] = 0.0, 0.0
                 buf["rew"][t], buf["end"][t] = rew, end
+            if not (np.all(np.isfinite(buf["obs"])) and np.all(np.isfinite(obs))):
+                raise ValueError("the environment returned an observation with NaN or inf")
+            # The log std is fixed during a rollout: the log-probabilities of all its actions at once.
+            logp_const = -np.sum(self.log_std) - 0.5 * self.act_dim * LOG_2PI
+            logp = -0.5 * np.sum(buf["eps"] ** 2, axis=2) + logp_const
             # Within an episode the next state's value is the next step's; at its end, end_val.
-            next_val = np.vstack([buf["val"][1:], self.value(obs)[None]])
+            val = buf["val"]
+            next_val = np.vstack([val[1:], self.value(obs)[None]])
             next_val = np.where(buf["end"] > 0, buf["end_val"], next_val)
             self.total_steps += T * n_env
             episodes += len(finished)
-            adv, ret = compute_gae(buf["rew"], buf["val"], next_val, buf["end"],
+            adv, ret = compute_gae(buf["rew"], val, next_val, buf["end"],
                                    self.gamma, self.gae_lambda)
             flat = lambda a: a.reshape(T * n_env, *a.shape[2:])
-            stats = self.update(flat(buf["obs"]), flat(buf["act"]), flat(buf["logp"]),
+            stats = self.update(flat(buf["obs"]), flat(buf["act"]), flat(logp),
                                 flat(adv), flat(ret))
-            v, r = buf["val"].ravel(), ret.ravel()
+            v, r = val.ravel(), ret.ravel()
             entry = {"steps": self.total_steps, "episodes": episodes,
                      "mean_return": float(np.mean(finished)) if finished else float("nan"),
                      "explained_var": float(1 - np.var(r - v) / (np.var(r) + 1e-12)),

@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 import pymunk
+import pymunk.batch
 
 L1, L2 = 0.10, 0.11          # link lengths (m); L2 is elbow -> fingertip
 LINK_RADIUS = 0.01           # capsule radius (m), used for collisions
@@ -126,8 +127,234 @@ def _check_vector(name, v, n=2):
     return v
 
 
+def _check_rows(name, v, num_envs, n=2):
+    """v as a fresh (num_envs, n) array: one row per arm, or a single row (n,) for every arm."""
+    v = np.asarray(v, float)
+    if v.shape not in ((n,), (num_envs, n)):
+        raise ValueError(f"{name} must have shape ({n},) or ({num_envs}, {n}), got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} must be finite, got {v.tolist()}")
+    return np.array(np.broadcast_to(v, (num_envs, n)))
+
+
+LINK, SENSOR = 1, 2          # pymunk collision types of the links and the obstacle sensors
+ARM_SPACING = 0.5            # m between neighbouring bases: more than an arm's reach, twice
+_FIELDS = pymunk.batch.BodyFields
+# Joint values from link values, (link 1, link 2) @ _LINK_TO_JOINT = (q1, q2 = link 2 - link 1),
+# and body torques from joint torques, (j1, j2) @ _JOINT_TO_LINK = (j1 - j2, j2): a joint
+# torque acts equally and oppositely on the two bodies it joins (the base is static).
+_LINK_TO_JOINT = np.array([[1.0, -1.0], [0.0, 1.0]])
+_JOINT_TO_LINK = _LINK_TO_JOINT.T
+
+
+class Reacher2DVec:
+    """num_envs arms in one pymunk space, stepped together: a vector env in Gymnasium 1.x's
+    conventions (without importing Gymnasium).
+
+    reset(seed=None, options=None) -> (obs (n, 12), info); options may hold "target", "q" and
+    "qdot" as (n, 2) arrays (or (2,) for every arm), and "reset_mask" (n,) bool: only those
+    arms are reset, the others keep their state and target (Gymnasium's partial reset).
+    step(actions (n, 2)) -> (obs, reward, terminated, truncated, info), all arrays; info holds
+    "distance" (n,) and "collision" (n,) bool. Episodes never end by themselves: there is no
+    autoreset, the caller resets arms with reset_mask.
+
+    Every arm has its own base, on a grid ARM_SPACING apart so that pymunk's broadphase never
+    pairs the links of two arms, and its own obstacle sensor; all positions it reports are
+    relative to its base. Per substep one pymunk.batch call reads the link velocities of every
+    arm and one writes their torques, so the Python cost of a step does not grow with the
+    number of arms. Collisions come from a collision handler: pymunk calls it only when a link
+    starts or stops touching its arm's sensor."""
+
+    def __init__(self, num_envs, obstacle=None, damping=DAMPING, dt=DT, substeps=SUBSTEPS,
+                 seed=None):
+        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if damping < 0 or dt <= 0 or substeps < 1:
+            raise ValueError("need damping >= 0, dt > 0 and substeps >= 1")
+        n = self.num_envs = int(num_envs)
+        self.obstacle, self.damping = obstacle, float(damping)
+        self.dt, self.substeps = float(dt), int(substeps)
+        self.rng = np.random.default_rng(seed)
+        self.single_observation_space = Box(np.full(OBS_DIM, -np.inf), np.full(OBS_DIM, np.inf))
+        self.single_action_space = Box(-np.ones(ACT_DIM), np.ones(ACT_DIM))
+        self.observation_space = Box(np.full((n, OBS_DIM), -np.inf), np.full((n, OBS_DIM), np.inf))
+        self.action_space = Box(-np.ones((n, ACT_DIM)), np.ones((n, ACT_DIM)))
+
+        cols = math.ceil(math.sqrt(n))
+        self.bases = ARM_SPACING * np.stack([np.arange(n) % cols, np.arange(n) // cols], 1)
+        self.space = pymunk.Space()   # zero gravity by default
+        self.links = [self._add_arm(base) for base in self.bases]     # (upper, fore) per arm
+        self._arm_of = {s: i for i, arm in enumerate(self.links) for b in arm for s in b.shapes}
+        self.sensors = []
+        if obstacle is not None:
+            for i, base in enumerate(self.bases):
+                sensor = pymunk.Circle(self.space.static_body, obstacle.radius,
+                                       tuple(base + obstacle.center))
+                sensor.sensor, sensor.collision_type = obstacle.sensor, SENSOR
+                self.space.add(sensor)
+                self.sensors.append(sensor)
+                self._arm_of[sensor] = i
+        self._touching = np.zeros(n, int)    # links touching the arm's own sensor
+        self.space.on_collision(LINK, SENSOR, begin=self._touch, separate=self._untouch)
+
+        # pymunk.batch lists the bodies in the space's own order (with the static body among
+        # them once it holds a shape): find each link's record by its id.
+        ids = pymunk.batch.Buffer()
+        pymunk.batch.get_space_bodies(self.space, _FIELDS.BODY_ID, ids)
+        record = {int(i): r for r, i in enumerate(np.frombuffer(ids.int_buf(), np.uintp))}
+        self._rows = np.array([[record[b.id] for b in arm] for arm in self.links])   # (n, 2)
+        self._torque = np.zeros(len(record))
+        self._torque_buf = pymunk.batch.Buffer()
+        self._torque_buf.set_float_buf(self._torque)    # a view: write _torque, then set
+        self._omega_buf, self._state_buf = pymunk.batch.Buffer(), pymunk.batch.Buffer()
+        layout = pymunk.batch.get_body_layout(self._STATE)
+        self._cols = [layout[f][0] for f in (_FIELDS.ANGLE, _FIELDS.POSITION,
+                                              _FIELDS.ANGULAR_VELOCITY)]
+        self._stride = layout.float_stride
+        self._target = np.zeros((n, 2))
+        self.set_state(HOME_Q, (0.0, 0.0))
+
+    _STATE = _FIELDS.ANGLE | _FIELDS.POSITION | _FIELDS.ANGULAR_VELOCITY
+
+    def _add_arm(self, base):
+        no_self_collision = pymunk.ShapeFilter(group=1)
+        links = []
+        for length in (L1, L2):
+            moment = pymunk.moment_for_segment(LINK_MASS, (-length / 2, 0), (length / 2, 0),
+                                               LINK_RADIUS)
+            body = pymunk.Body(LINK_MASS, moment)
+            body.center_of_gravity = (length / 2, 0)     # body origin = the proximal joint
+            shape = pymunk.Segment(body, (0, 0), (length, 0), LINK_RADIUS)
+            shape.filter, shape.collision_type = no_self_collision, LINK
+            self.space.add(body, shape)
+            links.append(body)
+        upper, fore = links
+        for joint in (pymunk.PivotJoint(self.space.static_body, upper, tuple(base), (0, 0)),
+                      pymunk.PivotJoint(upper, fore, (L1, 0), (0, 0))):
+            # Correct all of a joint's positional error within each substep. pymunk's default
+            # lets ~0.6 % through per substep, and the links drift apart by centimetres.
+            joint.error_bias = 0.0
+            self.space.add(joint)
+        return upper, fore
+
+    def _touch(self, arbiter, space, data):
+        link, sensor = arbiter.shapes
+        if self._arm_of[link] == self._arm_of[sensor]:
+            self._touching[self._arm_of[link]] += 1
+
+    def _untouch(self, arbiter, space, data):
+        link, sensor = arbiter.shapes
+        if self._arm_of[link] == self._arm_of[sensor]:
+            self._touching[self._arm_of[link]] -= 1
+
+    # -- state ---------------------------------------------------------------------------
+    def _read_state(self):
+        """Joint angles and velocities and the fingertip of every arm, from one batch call."""
+        self._state_buf.clear()
+        pymunk.batch.get_space_bodies(self.space, self._STATE, self._state_buf)
+        rec = np.frombuffer(self._state_buf.float_buf(), float).reshape(-1, self._stride)
+        rec = rec[self._rows]                                   # (n, 2 links, fields)
+        angle, pos, omega = self._cols
+        self._q = rec[..., angle] @ _LINK_TO_JOINT              # link angles -> joint angles
+        self._qdot = rec[..., omega] @ _LINK_TO_JOINT
+        a = rec[:, 1, angle]
+        self._tip = (rec[:, 1, pos:pos + 2] - self.bases) + L2 * np.stack([np.cos(a), np.sin(a)], 1)
+
+    q = property(lambda self: self._q.copy())
+    qdot = property(lambda self: self._qdot.copy())
+    fingertip = property(lambda self: self._tip.copy())
+
+    @property
+    def target(self):
+        return self._target.copy()
+
+    @target.setter
+    def target(self, p):    # a moving target (circle tracking) is moved between steps
+        self._target = _check_rows("target", p, self.num_envs)
+
+    def _mask(self, mask):
+        if mask is None:
+            return np.ones(self.num_envs, bool)
+        mask = np.asarray(mask)
+        if mask.shape != (self.num_envs,) or mask.dtype != bool:
+            raise ValueError(f"reset_mask must be a bool array of shape ({self.num_envs},), "
+                             f"got {mask.dtype} {mask.shape}")
+        return mask
+
+    def set_state(self, q, qdot, mask=None):
+        """Place the arms in mask (default: all) at joint angles q with joint velocities qdot
+        ((n, 2) or (2,)). The bodies are set one by one: this runs once per episode, not per step."""
+        n, mask = self.num_envs, self._mask(mask)
+        q, qdot = _check_rows("q", q, n), _check_rows("qdot", qdot, n)
+        angle = np.stack([q[:, 0], q[:, 0] + q[:, 1]], 1)           # link angles (n, 2)
+        omega = np.stack([qdot[:, 0], qdot[:, 0] + qdot[:, 1]], 1)
+        heading = np.stack([np.cos(angle), np.sin(angle)], -1)      # (n, 2 links, 2)
+        normal = np.stack([-heading[..., 1], heading[..., 0]], -1)   # heading turned by 90 deg
+        elbow, elbow_v = L1 * heading[:, 0], L1 * omega[:, :1] * normal[:, 0]
+        origin = np.stack([np.zeros((n, 2)), elbow], 1) + self.bases[:, None]
+        half = np.array([L1, L2])[:, None] / 2                       # origin -> COG
+        v = np.stack([np.zeros((n, 2)), elbow_v], 1) + omega[..., None] * (half * normal)
+        for i in np.flatnonzero(mask):
+            for body, a, p, w, vel in zip(self.links[i], angle[i], origin[i], omega[i], v[i]):
+                body.angle, body.position = float(a), tuple(p)    # the angle first: position
+                body.angular_velocity, body.velocity = float(w), tuple(vel)  # sets the COG
+                self.space.reindex_shapes_for_body(body)
+        self._read_state()
+
+    def in_collision(self):
+        """(n,) bool: does a link overlap its arm's obstacle now? By pymunk's own shape query,
+        one per arm (step() reports the same from its collision handler, at no extra cost)."""
+        return np.array([any(self._arm_of.get(hit.shape) == i for hit in
+                             self.space.shape_query(sensor))
+                         for i, sensor in enumerate(self.sensors)] or [False] * self.num_envs)
+
+    def _obs(self):
+        q = self._q
+        return np.hstack([np.cos(q), np.sin(q), q, self._qdot, self._target, self._tip])
+
+    # -- Gymnasium vector-env API --------------------------------------------------------
+    def reset(self, seed=None, options=None):
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        options = options or {}
+        mask = self._mask(options.get("reset_mask"))
+        if "target" in options:
+            self._target[mask] = _check_rows("target", options["target"], self.num_envs)[mask]
+        else:   # uniform over the area of the annulus 5-20 cm around the base
+            self._target[mask] = random_targets(int(mask.sum()), self.rng)
+        self.set_state(options.get("q", HOME_Q), options.get("qdot", (0.0, 0.0)), mask)
+        distance = np.linalg.norm(self._tip - self._target, axis=1)
+        return self._obs(), {"distance": distance, "collision": self.in_collision()}
+
+    def step(self, actions):
+        a = np.asarray(actions, float)
+        if a.shape != (self.num_envs, ACT_DIM):
+            raise ValueError(f"actions must have shape ({self.num_envs}, {ACT_DIM}), "
+                             f"got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"actions must be finite, got {a.tolist()}")
+        tau = GEAR * np.clip(a, -1.0, 1.0)
+        h, c, rows = self.dt / self.substeps, self.damping, self._rows
+        for _ in range(self.substeps):
+            # pymunk clears body torques after every step, so apply them every substep.
+            # Damping is applied here too: pymunk's DampedRotarySpring damps with the links' own
+            # inertias only, ignoring the joints, and under-damps by ~15 % at these step sizes.
+            self._omega_buf.clear()
+            pymunk.batch.get_space_bodies(self.space, _FIELDS.ANGULAR_VELOCITY, self._omega_buf)
+            qdot = np.frombuffer(self._omega_buf.float_buf(), float)[rows] @ _LINK_TO_JOINT
+            self._torque[rows] = (tau - c * qdot) @ _JOINT_TO_LINK
+            pymunk.batch.set_space_bodies(self.space, _FIELDS.TORQUE, self._torque_buf)
+            self.space.step(h)
+        self._read_state()
+        distance = np.linalg.norm(self._tip - self._target, axis=1)
+        no = np.zeros(self.num_envs, bool)
+        return self._obs(), -distance, no, no.copy(), {"distance": distance,
+                                                       "collision": self._touching > 0}
+
+
 class Reacher2D:
-    """The arm as a Gymnasium-style environment (without importing Gymnasium).
+    """One arm as a Gymnasium-style environment (without importing Gymnasium): a Reacher2DVec
+    of one arm, with scalar rewards and flags.
 
     reset(seed=None, options=None) -> (obs, info); options may hold "target", "q", "qdot".
     step(action) -> (obs, reward, terminated, truncated, info); info has "distance" and
@@ -136,139 +363,50 @@ class Reacher2D:
 
     def __init__(self, obstacle=None, damping=DAMPING, dt=DT, substeps=SUBSTEPS,
                  max_episode_steps=None, seed=None):
-        if damping < 0 or dt <= 0 or substeps < 1:
-            raise ValueError("need damping >= 0, dt > 0 and substeps >= 1")
-        self.obstacle, self.dt, self.substeps = obstacle, float(dt), int(substeps)
-        self.damping = float(damping)
+        self.vec = Reacher2DVec(1, obstacle, damping, dt, substeps, seed)
+        self.obstacle, self.damping, self.dt, self.substeps = obstacle, damping, dt, substeps
         self.max_episode_steps = max_episode_steps
-        self.rng = np.random.default_rng(seed)
-        self.observation_space = Box(np.full(OBS_DIM, -np.inf), np.full(OBS_DIM, np.inf))
-        self.action_space = Box(-np.ones(ACT_DIM), np.ones(ACT_DIM))
-
-        self.space = pymunk.Space()   # zero gravity by default
-        no_self_collision = pymunk.ShapeFilter(group=1)
-        self.links, self.link_shapes = [], []
-        for length in (L1, L2):
-            moment = pymunk.moment_for_segment(LINK_MASS, (-length / 2, 0), (length / 2, 0),
-                                               LINK_RADIUS)
-            body = pymunk.Body(LINK_MASS, moment)
-            body.center_of_gravity = (length / 2, 0)     # body origin = the proximal joint
-            shape = pymunk.Segment(body, (0, 0), (length, 0), LINK_RADIUS)
-            shape.filter = no_self_collision
-            self.space.add(body, shape)
-            self.links.append(body)
-            self.link_shapes.append(shape)
-        upper, fore = self.links
-        fixed = self.space.static_body
-        for joint in (pymunk.PivotJoint(fixed, upper, (0, 0), (0, 0)),
-                      pymunk.PivotJoint(upper, fore, (L1, 0), (0, 0))):
-            # Correct all of a joint's positional error within each substep. pymunk's default
-            # lets ~0.6 % through per substep, and the links drift apart by centimetres.
-            joint.error_bias = 0.0
-            self.space.add(joint)
-        self.obstacle_shape = None
-        if obstacle is not None:
-            self.obstacle_shape = pymunk.Circle(fixed, obstacle.radius, tuple(obstacle.center))
-            self.obstacle_shape.sensor = obstacle.sensor
-            self.space.add(self.obstacle_shape)
-        self._target = np.zeros(2)
+        self.observation_space = self.vec.single_observation_space
+        self.action_space = self.vec.single_action_space
+        self.space, self.links = self.vec.space, self.vec.links[0]
         self.steps = 0
-        self.set_state(HOME_Q, (0.0, 0.0))
 
-    # -- state ---------------------------------------------------------------------------
-    @property
-    def q(self):
-        a1, a2 = self.links[0].angle, self.links[1].angle
-        return np.array([a1, a2 - a1])
-
-    @property
-    def qdot(self):
-        w1, w2 = self.links[0].angular_velocity, self.links[1].angular_velocity
-        return np.array([w1, w2 - w1])
-
-    @property
-    def fingertip(self):
-        return np.array(self.links[1].local_to_world((L2, 0)))
+    q = property(lambda self: self.vec.q[0])
+    qdot = property(lambda self: self.vec.qdot[0])
+    fingertip = property(lambda self: self.vec.fingertip[0])
 
     @property
     def target(self):
-        return self._target.copy()
+        return self.vec.target[0]
 
     @target.setter
-    def target(self, p):    # a moving target (circle tracking) is moved between steps
-        self._target = _check_vector("target", p)
+    def target(self, p):
+        self.vec.target = _check_vector("target", p)
 
     def set_state(self, q, qdot):
-        """Place the bodies at joint angles q with joint velocities qdot (velocities at the COGs)."""
-        q, qdot = _check_vector("q", q), _check_vector("qdot", qdot)
-        th = np.array([q[0], q[0] + q[1]])
-        w = np.array([qdot[0], qdot[0] + qdot[1]])
-        elbow = L1 * np.array([np.cos(th[0]), np.sin(th[0])])
-        elbow_v = L1 * w[0] * np.array([-np.sin(th[0]), np.cos(th[0])])
-        for body, origin, v0, angle, omega, length in zip(
-                self.links, (np.zeros(2), elbow), (np.zeros(2), elbow_v), th, w, (L1, L2)):
-            body.angle, body.position = float(angle), tuple(origin)
-            r = length / 2 * np.array([np.cos(angle), np.sin(angle)])     # origin -> COG
-            body.angular_velocity = float(omega)
-            body.velocity = tuple(v0 + omega * np.array([-r[1], r[0]]))
-        self.space.reindex_shapes_for_body(self.links[0])
-        self.space.reindex_shapes_for_body(self.links[1])
+        """Place the bodies at joint angles q with joint velocities qdot."""
+        self.vec.set_state(_check_vector("q", q), _check_vector("qdot", qdot))
 
     def in_collision(self):
         """True if a link overlaps the obstacle, by pymunk's own shape query."""
-        if self.obstacle_shape is None:
-            return False
-        return len(self.space.shape_query(self.obstacle_shape)) > 0
+        return bool(self.vec.in_collision()[0])
 
-    def _obs(self):
-        q, qd = self.q, self.qdot
-        return np.concatenate([np.cos(q), np.sin(q), q, qd, self._target, self.fingertip])
-
-    def _info(self):
-        return {"distance": float(np.linalg.norm(self.fingertip - self._target)),
-                "collision": self.in_collision()}
-
-    # -- Gymnasium API -------------------------------------------------------------------
     def reset(self, seed=None, options=None):
-        if seed is not None:
-            self.rng = np.random.default_rng(seed)
-        options = options or {}
-        if "target" in options:
-            target = _check_vector("target", options["target"])
-        else:   # uniform over the area of the annulus 5-20 cm around the base
-            r = np.sqrt(self.rng.uniform(0.05 ** 2, 0.20 ** 2))
-            phi = self.rng.uniform(-np.pi, np.pi)
-            target = r * np.array([np.cos(phi), np.sin(phi)])
-        self._target = target
-        self.set_state(options.get("q", HOME_Q), options.get("qdot", (0.0, 0.0)))
+        options = {k: _check_vector(k, v) for k, v in (options or {}).items()}
+        obs, info = self.vec.reset(seed, options)
         self.steps = 0
-        return self._obs(), self._info()
+        return obs[0], {"distance": float(info["distance"][0]),
+                        "collision": bool(info["collision"][0])}
 
     def step(self, action):
         a = np.asarray(action, float)
         if a.shape != (ACT_DIM,):
             raise ValueError(f"action must have shape ({ACT_DIM},), got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        tau1, tau2 = GEAR * np.clip(a, -1.0, 1.0)
-        tau1, tau2 = float(tau1), float(tau2)
-        upper, fore = self.links
-        h = self.dt / self.substeps
-        c = self.damping
-        for _ in range(self.substeps):
-            # pymunk clears body torques after every step, so apply them every substep. A joint
-            # torque acts equally and oppositely on the two bodies it joins (the base is static).
-            # Damping is applied here too: pymunk's DampedRotarySpring damps with the links' own
-            # inertias only, ignoring the joints, and under-damps by ~15 % at these step sizes.
-            w1, w2 = upper.angular_velocity, fore.angular_velocity
-            j1, j2 = tau1 - c * w1, tau2 - c * (w2 - w1)
-            upper.torque = j1 - j2
-            fore.torque = j2
-            self.space.step(h)
+        obs, reward, _, _, info = self.vec.step(a[None])
         self.steps += 1
-        obs, info = self._obs(), self._info()
         truncated = self.max_episode_steps is not None and self.steps >= self.max_episode_steps
-        return obs, -info["distance"], False, truncated, info
+        return obs[0], float(reward[0]), False, truncated, {
+            "distance": float(info["distance"][0]), "collision": bool(info["collision"][0])}
 
 
 # ---------------------------------------------------------------------------------------
@@ -352,28 +490,26 @@ def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q):
             or (moving and targets.shape[1] != steps)):
         raise ValueError(f"targets must have shape (n, 2) or (n, {steps}, 2) with n >= 1, "
                          f"got {targets.shape}")
-    env = Reacher2D(obstacle=obstacle, seed=seed)
-    demos = []
-    for target in targets:
-        context = target if moving else np.tile(target, (steps, 1))
-        env.reset(options={"target": context[0], "q": q0})
-        if moving:
-            q_ref = inverse_kinematics(context)
-        else:
-            path = plan_path(env.q, inverse_kinematics(target), obstacle)
-            q_ref = reference_trajectory(env.q, path, steps,
-                                         REF_SPEED if obstacle is None else REF_SPEED_OBSTACLE)
-        fb, traj, hit = np.zeros((steps, 4)), np.zeros((steps, 4)), np.zeros(steps, bool)
-        for t in range(steps):
-            env.target = context[t]
-            fb[t] = np.concatenate([env.q, env.qdot])
-            u = pd_action(env.q, env.qdot, q_ref[t])
-            _, _, _, _, info = env.step(u)
-            traj[t] = np.concatenate([env.fingertip, u])
-            hit[t] = info["collision"]
-        demos.append({"context": context.copy(), "trajectory": traj,
-                      "feedback": fb, "collisions": hit, "reference": q_ref})
-    return demos
+    n = len(targets)
+    env = Reacher2DVec(n, obstacle=obstacle, seed=seed)
+    context = targets if moving else np.repeat(targets[:, None], steps, axis=1)   # (n, T, 2)
+    env.reset(options={"target": context[:, 0], "q": q0})
+    if moving:
+        q_ref = inverse_kinematics(context)
+    else:   # a planned path per target, then every arm steps together
+        speed = REF_SPEED if obstacle is None else REF_SPEED_OBSTACLE
+        q_ref = np.stack([reference_trajectory(q, plan_path(q, inverse_kinematics(g), obstacle),
+                                               steps, speed) for q, g in zip(env.q, targets)])
+    fb, traj, hit = np.zeros((n, steps, 4)), np.zeros((n, steps, 4)), np.zeros((n, steps), bool)
+    for t in range(steps):
+        env.target = context[:, t]
+        fb[:, t] = np.hstack([env.q, env.qdot])
+        u = pd_action(env.q, env.qdot, q_ref[:, t])
+        _, _, _, _, info = env.step(u)
+        traj[:, t] = np.hstack([env.fingertip, u])
+        hit[:, t] = info["collision"]
+    return [{"context": context[i].copy(), "trajectory": traj[i], "feedback": fb[i],
+             "collisions": hit[i], "reference": q_ref[i]} for i in range(n)]
 
 
 # ---------------------------------------------------------------------------------------
@@ -406,17 +542,31 @@ def random_targets(n, rng, r_min=0.05, r_max=0.20):
     return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
 
 
-if __name__ == "__main__":
-    env, rng = Reacher2D(seed=0), np.random.default_rng(0)
-    env.reset(seed=0)
+def _seconds_per_arm_step(env, rng, steps=1000, repeats=5):
+    """Median wall time of env.step with random actions, divided by the number of arms."""
+    n = getattr(env, "num_envs", None)
+    shape = (ACT_DIM,) if n is None else (n, ACT_DIM)
     runs = []
-    for _ in range(5):
+    for _ in range(repeats):
+        actions = rng.uniform(-1, 1, (steps,) + shape)
         t0 = time.perf_counter()
-        for _ in range(2000):
-            env.step(rng.uniform(-1, 1, 2))
-        runs.append((time.perf_counter() - t0) / 2000)
-    print(f"Reacher2D.step: {1 / np.median(runs):,.0f} control steps/s "
-          f"({np.median(runs) * 1e6:.0f} us per step, {SUBSTEPS} pymunk substeps)")
+        for a in actions:
+            env.step(a)
+        runs.append((time.perf_counter() - t0) / steps / (n or 1))
+    return float(np.median(runs))
+
+
+if __name__ == "__main__":
+    rng = np.random.default_rng(0)
+    obstacle = Obstacle((0.15, 0.05), 0.02)
+    one, many = Reacher2D(obstacle=obstacle, seed=0), Reacher2DVec(64, obstacle=obstacle, seed=0)
+    one.reset(seed=0)
+    many.reset(seed=0)
+    t_one = _seconds_per_arm_step(one, rng)
+    t_many = _seconds_per_arm_step(many, rng, steps=100)
+    print(f"Reacher2D.step: {t_one * 1e6:.0f} us per arm-step; Reacher2DVec(64).step: "
+          f"{t_many * 1e6:.1f} us per arm-step = {t_one / t_many:.1f}x faster per arm "
+          f"({SUBSTEPS} pymunk substeps, with the obstacle, measured in this run)")
     targets = random_targets(200, rng, 0.02, 0.20)
     demos = collect_demonstrations(targets, 50)
     err = np.array([np.linalg.norm(d["trajectory"][-1, :2] - t) for d, t in zip(demos, targets)])

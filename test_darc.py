@@ -192,6 +192,51 @@ def test_out_of_range_actions_are_clipped():
     assert np.array_equal(final([5.0, -7.0]), final([1.0, -1.0]))
 
 
+def test_vector_env_matches_single_arms_step_for_step():
+    # 8 arms in one space beside 8 one-arm envs, from random states, random torques, obstacle.
+    rng = np.random.default_rng(6)
+    q, qdot = rng.uniform(-np.pi, np.pi, (8, 2)), rng.uniform(-3, 3, (8, 2))
+    vec = r2d.Reacher2DVec(8, obstacle=OBSTACLE)
+    obs, info = vec.reset(options={"q": q, "qdot": qdot, "target": np.zeros((8, 2))})
+    assert obs.shape == (8, r2d.OBS_DIM) and vec.single_observation_space.shape == (r2d.OBS_DIM,)
+    assert vec.single_action_space.shape == (r2d.ACT_DIM,) and vec.num_envs == 8
+    arms = [r2d.Reacher2D(obstacle=OBSTACLE) for _ in range(8)]
+    for arm, qi, qdi in zip(arms, q, qdot):
+        arm.reset(options={"q": qi, "qdot": qdi, "target": (0.0, 0.0)})
+    hits = 0
+    for _ in range(500):
+        a = rng.uniform(-1.2, 1.2, (8, 2))
+        obs, reward, term, trunc, info = vec.step(a)
+        flags = [arm.step(ai)[4]["collision"] for arm, ai in zip(arms, a)]
+        tips = np.array([arm.fingertip for arm in arms])
+        assert np.max(np.linalg.norm(vec.fingertip - tips, axis=1)) < 1e-5
+        assert np.array_equal(info["collision"], flags)
+        hits += sum(flags)
+    assert hits > 50 and not term.any() and not trunc.any()
+    assert np.allclose(reward, -info["distance"]) and np.allclose(obs[:, 10:], vec.fingertip)
+
+
+def test_vector_env_partial_reset_keeps_the_other_arms():
+    vec = r2d.Reacher2DVec(4, seed=0)
+    vec.reset(seed=0)
+    for _ in range(5):
+        vec.step(np.full((4, 2), 0.5))
+    q, qdot, target = vec.q, vec.qdot, vec.target
+    mask = np.array([True, False, True, False])
+    vec.reset(options={"reset_mask": mask, "target": (0.1, 0.1)})
+    assert np.array_equal(vec.q[~mask], q[~mask]) and np.array_equal(vec.qdot[~mask], qdot[~mask])
+    assert np.array_equal(vec.target[~mask], target[~mask])
+    assert np.allclose(vec.q[mask], r2d.HOME_Q) and np.allclose(vec.target[mask], (0.1, 0.1))
+    with pytest.raises(ValueError, match="reset_mask"):
+        vec.reset(options={"reset_mask": [1, 0, 1, 0]})
+    with pytest.raises(ValueError, match="shape"):
+        vec.step(np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="finite"):
+        vec.step(np.full((4, 2), np.nan))
+    with pytest.raises(ValueError, match="num_envs"):
+        r2d.Reacher2DVec(0)
+
+
 def _import_alone(module):
     with tempfile.TemporaryDirectory() as tmp:
         shutil.copy(os.path.join(HERE, module + ".py"), tmp)
@@ -452,7 +497,7 @@ def test_task_env_holds_action_and_rewards_match_hand_computation():
         actions = [np.array([a]) for a in script]
         env = darc.TaskEnv("reach", goal, num_envs=1, cesn=cesn)
         env.reset(goal_indices=[0])
-        rewards, tips = [], [env.tip.copy()]
+        rewards, tips = [], [env.arms.fingertip[0]]
         for a in actions:
             _, r, done, _, info = env.step(a, autoreset=False)
             rewards.append(r[0])
