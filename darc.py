@@ -65,36 +65,64 @@ class CESN:
         """Zero the state for `batch` parallel episodes (None: one episode, state shape (1, N))."""
         self.x = np.zeros((1 if batch is None else batch, self.n_reservoir))
 
-    def _inputs(self, name, v, n, batch):
+    def _inputs(self, name, v, n, lead):
+        """v as a float array of shape lead + (n,), or (n,) for every row; None if the CESN
+        takes no such input."""
         if n == 0:
             return None
         if v is None:
             raise ValueError(f"this CESN takes {name} of size {n}; got None")
         v = np.asarray(v, dtype=float)
-        if v.shape[-1:] != (n,) or v.ndim > 2 or (v.ndim == 2 and v.shape[0] != batch):
-            raise ValueError(f"{name} must have shape ({n},) or ({batch}, {n}), got {v.shape}")
+        if v.shape not in ((n,), (*lead, n)):
+            raise ValueError(f"{name} must have shape {(*lead, n)} or ({n},), got {v.shape}")
         if not np.all(np.isfinite(v)):
             raise ValueError(f"{name} contains NaN or inf")
         return v
 
-    def update(self, c, f=None, u=None):
-        """Eq. 1-2: advance the reservoir state one step; returns the new state (batch, N)."""
-        batch = self.x.shape[0]
-        c = self._inputs("context", c, self.n_context, batch)
-        f = self._inputs("feedback", f, self.n_feedback, batch)
-        u = self._inputs("input", u, self.n_input, batch)
-        x_net = self.x @ self.W_x.T + self.W_b
+    def _drive(self, c, f, u):
+        """The inputs' part of Eq. 1, W_b + W_c c + W_f f + W_u u, for arrays of any leading
+        shape (one step of a batch, or whole sequences at once)."""
+        drive = self.W_b
         if c is not None:
-            x_net += ((c - self.c_center) / self.c_half) @ self.W_c.T
+            drive = drive + ((c - self.c_center) / self.c_half) @ self.W_c.T
         if f is not None:
-            x_net += ((f - self.f_center) / self.f_half) @ self.W_f.T
+            drive = drive + ((f - self.f_center) / self.f_half) @ self.W_f.T
         if u is not None:
-            x_net += u @ self.W_u.T
-        self.x = (1 - self.alpha) * self.x + self.alpha * np.tanh(x_net)
+            drive = drive + u @ self.W_u.T
+        return drive
+
+    def _advance(self, drive):
+        """Eq. 1-2 given the inputs' drive: x(t) = (1 - alpha) x(t-1) + alpha tanh(W_x x(t-1) + drive)."""
+        self.x = (1 - self.alpha) * self.x + self.alpha * np.tanh(self.x @ self.W_x.T + drive)
         return self.x
 
+    def update(self, c, f=None, u=None):
+        """Eq. 1-2: advance the reservoir state one step; returns the new state (batch, N)."""
+        lead = self.x.shape[:1]
+        c = self._inputs("context", c, self.n_context, lead)
+        f = self._inputs("feedback", f, self.n_feedback, lead)
+        u = self._inputs("input", u, self.n_input, lead)
+        return self._advance(self._drive(c, f, u))
+
+    def run(self, context, feedback=None, input=None):
+        """Drive the reservoir from a zero state over whole sequences, open loop, and return the
+        readout at every step, (batch, T, n_output). context (batch, T, n_context), feedback
+        and input likewise (None where the CESN has none). The inputs' drive of all steps is
+        one matrix product each; only W_x x(t-1) is left to the loop over time."""
+        if np.ndim(context) != 3 or self.W_out is None:
+            raise ValueError("run() needs context of shape (batch, T, n_context) and a fitted CESN")
+        lead = np.shape(context)[:2]
+        drive = self._drive(self._inputs("context", context, self.n_context, lead),
+                            self._inputs("feedback", feedback, self.n_feedback, lead),
+                            self._inputs("input", input, self.n_input, lead))
+        self.reset(lead[0])
+        states = np.empty(drive.shape)
+        for t in range(lead[1]):
+            states[:, t] = self._advance(drive[:, t])
+        return self.readout(states)
+
     def readout(self, x):
-        """Eq. 4: y = W_out [1, x] for states x of shape (batch, N)."""
+        """Eq. 4: y = W_out [1, x] for states x of shape (..., N)."""
         if self.W_out is None:
             raise ValueError("the CESN has no readout yet: call fit() first")
         return self.W_out[:, 0] + x @ self.W_out[:, 1:].T
@@ -108,14 +136,15 @@ class CESN:
         """Fit W_out by ridge regression on teacher-forced states of all demonstrations at once.
 
         demos: dicts with context (T, n_c), feedback (T, n_f), trajectory (T, n_out) as made
-        by reacher2d.collect_demonstrations (plus "reference" (T, 2) for augment="relabel").
+        by reacher2d.collect_demonstrations (plus "reference" (T, 2) for augment="relabel",
+        and "input" (T, n_input), Eq. 1's u(t), for a CESN with n_input > 0).
         augment (paper Appendix A) adds `copies` noisy copies of every episode whose feedback
         carries uniform noise of +-noise times each channel's range:
           "paper":   the outputs stay the clean demonstration;
           "relabel": the torque targets are the PD controller's action at the noisy state
                      (DART-style), so the readout learns to correct a perturbed arm.
         States of the first `washout` steps are left out of the regression."""
-        C, F, Y, ref = self._stack(demos, augment)
+        C, F, U, Y, ref = self._stack(demos, augment)
         lo = lambda a: a.reshape(-1, a.shape[-1]).min(0)
         hi = lambda a: a.reshape(-1, a.shape[-1]).max(0)
         self.c_center, self.c_half = (hi(C) + lo(C)) / 2, np.maximum((hi(C) - lo(C)) / 2, 1e-3)
@@ -128,15 +157,18 @@ class CESN:
             Yc = np.repeat(Y[None], copies, axis=0)
             if augment == "relabel":
                 Yc[..., 2:4] = r2d.pd_action(noisy[..., :2], noisy[..., 2:4], ref[None])
-            C = np.concatenate([C, np.repeat(C[None], copies, 0).reshape(-1, *C.shape[1:])])
-            F = np.concatenate([F, noisy.reshape(-1, *F.shape[1:])])
-            Y = np.concatenate([Y, Yc.reshape(-1, *Y.shape[1:])])
+            # The episodes, then their copies: (1 + copies) x as many rows.
+            extend = lambda a, more: np.concatenate([a, more.reshape(-1, *a.shape[1:])])
+            C = extend(C, np.repeat(C[None], copies, 0))
+            U = None if U is None else extend(U, np.repeat(U[None], copies, 0))
+            F, Y = extend(F, noisy), extend(Y, Yc)
         # Accumulate X X^T and Y X^T step by step instead of storing every state.
         n = self.n_reservoir + 1
         XXt, YXt = np.zeros((n, n)), np.zeros((Y.shape[-1], n))
         self.reset(len(C))
+        at = lambda a, t: None if a is None else a[:, t]
         for t in range(C.shape[1]):
-            x = self.update(C[:, t], F[:, t] if self.n_feedback else None)
+            x = self._advance(self._drive(C[:, t], at(F, t), at(U, t)))
             if t >= washout:
                 X = np.hstack([np.ones((len(x), 1)), x])
                 XXt += X.T @ X
@@ -186,23 +218,24 @@ class CESN:
             raise ValueError("fit() needs at least one demonstration")
         if augment is not None and self.n_feedback == 0:
             raise ValueError("feedback augmentation needs a CESN with feedback")
-        try:
-            C = np.stack([d["context"] for d in demos]).astype(float)
-            F = np.stack([d["feedback"] for d in demos]).astype(float)
-            Y = np.stack([d["trajectory"] for d in demos]).astype(float)
-            ref = np.stack([d["reference"] for d in demos]) if augment == "relabel" else None
-        except KeyError as e:
-            raise ValueError(f"a demonstration lacks the key {e}") from None
-        except ValueError as e:
-            raise ValueError(f"demonstrations must all have the same length ({e})") from None
-        if C.shape[-1] != self.n_context or Y.shape[-1] != self.n_output:
-            raise ValueError(f"demonstrations have context size {C.shape[-1]} and output size "
-                             f"{Y.shape[-1]}; the CESN expects {self.n_context} and "
-                             f"{self.n_output}")
-        if self.n_feedback and F.shape[-1] != self.n_feedback:
-            raise ValueError(f"demonstration feedback has size {F.shape[-1]}, expected "
-                             f"{self.n_feedback}")
-        return C, F, Y, ref
+        sizes = {"context": self.n_context, "feedback": self.n_feedback, "input": self.n_input,
+                 "trajectory": self.n_output, "reference": 2 * (augment == "relabel")}
+        out = []
+        for key, n in sizes.items():
+            if n == 0 and key in ("feedback", "input", "reference"):
+                out.append(None)    # the CESN takes no such input (or no relabelling)
+                continue
+            try:
+                a = np.stack([d[key] for d in demos]).astype(float)
+            except KeyError as e:
+                raise ValueError(f"a demonstration lacks the key {e}") from None
+            except ValueError as e:
+                raise ValueError(f"demonstrations must all have the same length ({e})") from None
+            if a.ndim != 3 or a.shape[-1] != n or not np.all(np.isfinite(a)):
+                raise ValueError(f"every demonstration's {key} must be a finite (T, {n}) "
+                                 f"array for this CESN, got shape {a.shape[1:]}")
+            out.append(a)
+        return out   # context, feedback, input, trajectory, reference
 
 
 # ---------------------------------------------------------------------------------------
@@ -664,6 +697,22 @@ def plot_learning(task, runs):
 # ---------------------------------------------------------------------------------------
 # One command: python darc.py [reach|obstacle|circle|all] [--quick] ...
 # ---------------------------------------------------------------------------------------
+BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def worker_pool(workers):
+    """A pool of `workers` processes whose BLAS each start with their share of the cores (a
+    NumPy starts a thread per core: two such processes side by side ran 3-4x slower). NumPy
+    reads the counts when it loads, so the workers are spawned, not forked from this process."""
+    added = [name for name in BLAS_THREADS if name not in os.environ]
+    os.environ.update({name: str(max(1, (os.cpu_count() or 1) // workers)) for name in added})
+    try:   # the workers start here, with this environment
+        return multiprocessing.get_context("spawn").Pool(workers)
+    finally:
+        for name in added:
+            del os.environ[name]
+
+
 def run_task(task, quick=False, seeds=None, episodes=None, out="results", workers=2):
     """Stage 1 and every model of a task; writes the figures, returns (summary, runs)."""
     budget = 1 if quick else 0       # index into PROTOCOL's (full, quick) pairs
@@ -683,7 +732,7 @@ def run_task(task, quick=False, seeds=None, episodes=None, out="results", worker
     jobs += [(task, m, s, episodes, cesn, sets) for m in ("ppo_k1", "darc", "ppo")
              for s in range(seeds)]
     if workers > 1:
-        with multiprocessing.get_context("fork").Pool(workers) as pool:
+        with worker_pool(workers) as pool:
             runs = pool.starmap(run_model, jobs, chunksize=1)
     else:
         runs = [run_model(*job) for job in jobs]

@@ -151,9 +151,10 @@ class Reacher2DVec:
     """num_envs arms in one pymunk space, stepped together: a vector env in Gymnasium 1.x's
     conventions (without importing Gymnasium).
 
-    reset(seed=None, options=None) -> (obs (n, 12), info); options may hold "target", "q" and
-    "qdot" as (n, 2) arrays (or (2,) for every arm), and "reset_mask" (n,) bool: only those
-    arms are reset, the others keep their state and target (Gymnasium's partial reset).
+    reset(seed=None, options=None) -> (obs (n, 12), info with "distance"); options may hold
+    "target", "q" and "qdot" as (n, 2) arrays (or (2,) for every arm), and "reset_mask" (n,)
+    bool: only those arms are reset, the others keep their state and target (Gymnasium's
+    partial reset). in_collision() gives the collision flags of a state that was set, not stepped.
     step(actions (n, 2)) -> (obs, reward, terminated, truncated, info), all arrays; info holds
     "distance" (n,) and "collision" (n,) bool. Episodes never end by themselves: there is no
     autoreset, the caller resets arms with reset_mask.
@@ -323,8 +324,7 @@ class Reacher2DVec:
         else:   # uniform over the area of the annulus 5-20 cm around the base
             self._target[mask] = random_targets(int(mask.sum()), self.rng)
         self.set_state(options.get("q", HOME_Q), options.get("qdot", (0.0, 0.0)), mask)
-        distance = np.linalg.norm(self._tip - self._target, axis=1)
-        return self._obs(), {"distance": distance, "collision": self.in_collision()}
+        return self._obs(), {"distance": np.linalg.norm(self._tip - self._target, axis=1)}
 
     def step(self, actions):
         a = np.asarray(actions, float)
@@ -395,8 +395,7 @@ class Reacher2D:
         options = {k: _check_vector(k, v) for k, v in (options or {}).items()}
         obs, info = self.vec.reset(seed, options)
         self.steps = 0
-        return obs[0], {"distance": float(info["distance"][0]),
-                        "collision": bool(info["collision"][0])}
+        return obs[0], {"distance": float(info["distance"][0]), "collision": self.in_collision()}
 
     def step(self, action):
         a = np.asarray(action, float)
