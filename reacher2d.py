@@ -1,5 +1,6 @@
 """A planar 2-link arm with the geometry of Gymnasium's Reacher, simulated with pymunk.
 
+Reacher2DVec steps many arms in one pymunk space (a vector env); Reacher2D is one of them.
 Single file, imports only numpy and pymunk (matplotlib only inside `draw`), so it can be
 copied alone into another project.
 

@@ -604,6 +604,18 @@ def test_circle_goals_follow_the_circle_and_target_sets_are_sound():
     assert np.all(np.linalg.norm(sets["train"] - obstacle.center, axis=1) > obstacle.radius)
 
 
+def test_worker_pool_gives_each_worker_its_share_of_the_cores():
+    share = str(max(1, (os.cpu_count() or 1) // 2))
+    saved = {name: os.environ.pop(name, None) for name in darc.BLAS_THREADS}
+    try:
+        with darc.worker_pool(2) as pool:
+            seen = pool.map(os.getenv, darc.BLAS_THREADS)
+        assert seen == [share] * len(darc.BLAS_THREADS)
+        assert all(name not in os.environ for name in darc.BLAS_THREADS)   # restored here
+    finally:
+        os.environ.update({k: v for k, v in saved.items() if v is not None})
+
+
 def test_darc_all_quick_runs_end_to_end(tmp_path):
     # The README's main command at its smoke-test budget, in a fresh process.
     out = tmp_path / "results"
