@@ -5,6 +5,7 @@ Robot Skill Synthesis". This file holds the CESN, the tasks and the experiments;
 reacher2d.py and the PPO in ppo_numpy.py.
 """
 import argparse
+import copy
 import json
 import multiprocessing
 import os
@@ -294,7 +295,9 @@ class TaskEnv:
             goals = np.repeat(goals[:, None], self.steps, axis=1)
         if goals.ndim != 3 or goals.shape[1:] != (self.steps, 2):
             raise ValueError(f"goals must have shape (n, 2) or (n, {self.steps}, 2)")
-        self.goals, self.cesn, self.num_envs = goals, cesn, num_envs
+        # The env holds its own reservoir state (a shallow copy shares the CESN's weights), so
+        # that evaluating during training does not disturb the training episodes.
+        self.goals, self.cesn, self.num_envs = goals, copy.copy(cesn), num_envs
         self.rng = np.random.default_rng(seed)
         self.arms = r2d.Reacher2DVec(num_envs, obstacle=self.task["obstacle"])
         self.goal_index = np.zeros(num_envs, int)
@@ -376,6 +379,59 @@ def evaluate(policy, task, goals, cesn=None, k=None):
     return {"final_distance": info["distance"], "path_length": info["path_length"],
             "collision_steps": collisions, "return": total,
             "paths": np.concatenate(paths).transpose(1, 0, 2)}
+
+
+def open_loop(plan):
+    """A policy that plays plan[:, d] at its d-th call: one fixed action sequence per episode."""
+    steps = iter(np.moveaxis(np.asarray(plan, float), 1, 0))
+    return lambda obs: next(steps)
+
+
+def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, seed=0,
+                    candidates=None):
+    """The cross-entropy method per goal over `phases` piecewise-constant DARC actions (context
+    offsets in [-1, 1]^2, each held for an equal share of the episode's decisions), scored by
+    the final distance plus 1 m per collision step. Not a policy: it sees every goal's outcome;
+    it bounds what a stage-2 policy can get from this CESN. All goals x candidates run as one
+    batch. candidates (m, phases, 2), if given, is the first population (for every goal).
+    Returns evaluate()'s dict for each goal's best plan, with "plan" (n, phases, 2) and
+    "rollouts" per goal."""
+    spec = TASKS[task]
+    decisions = spec["steps"] // spec["k"]
+    if not (isinstance(phases, int) and phases >= 1 and decisions % phases == 0):
+        raise ValueError(f"phases must be a positive divisor of the {decisions} decisions")
+    if population < 2 or iterations < 1:
+        raise ValueError("need population >= 2 and iterations >= 1")
+    if candidates is not None:
+        candidates = np.clip(np.asarray(candidates, float), -1.0, 1.0)
+        if candidates.ndim != 3 or candidates.shape[1:] != (phases, 2):
+            raise ValueError(f"candidates must have shape (m, {phases}, 2)")
+    goals = np.asarray(goals, float)
+    n, rng = len(goals), np.random.default_rng(seed)
+    mean, std = np.zeros((n, phases, 2)), np.full((n, phases, 2), 0.5)
+    best_plan, best_score, rollouts = np.zeros((n, phases, 2)), np.full(n, np.inf), 0
+    for it in range(iterations):
+        if it == 0 and candidates is not None:
+            plans = np.repeat(candidates[None], n, axis=0)            # (n, m, phases, 2)
+        else:
+            noise = rng.standard_normal((n, population, phases, 2))
+            plans = np.clip(mean[:, None] + std[:, None] * noise, -1.0, 1.0)
+        m = plans.shape[1]
+        out = evaluate(open_loop(np.repeat(plans.reshape(n * m, phases, 2), decisions // phases,
+                                           axis=1)),
+                       task, np.repeat(goals, m, axis=0), cesn=cesn)
+        score = (out["final_distance"] + 1.0 * out["collision_steps"]).reshape(n, m)
+        rollouts += m
+        order = np.argsort(score, axis=1)
+        i = order[:, 0]
+        better = score[np.arange(n), i] < best_score
+        best_plan[better] = plans[better, i[better]]
+        best_score[better] = score[better, i[better]]
+        elite = np.take_along_axis(plans, order[:, :max(2, m // 4), None, None], axis=1)
+        mean, std = elite.mean(axis=1), elite.std(axis=1) + 0.02    # a floor keeps it searching
+    result = evaluate(open_loop(np.repeat(best_plan, decisions // phases, axis=1)), task, goals,
+                      cesn=cesn)
+    return {**result, "plan": best_plan, "rollouts": rollouts}
 
 
 # ---------------------------------------------------------------------------------------
@@ -498,8 +554,10 @@ def fit_task_cesn(task, augment=AUGMENT, seed=0, **config):
 # Experiments: every model on a task's test goals (paper Section 5)
 # ---------------------------------------------------------------------------------------
 PAPER = {   # the paper's results, to print beside ours
-    "reach": {"pd": "-", "cesn": "2/128", "darc": "77/128", "ppo": "15/128", "ppo_k1": "-"},
-    "obstacle": {"pd": "-", "cesn": "0/256", "darc": "256/256", "ppo": "171/256", "ppo_k1": "-"},
+    "reach": {"pd": "-", "cesn": "2/128", "search": "-", "darc": "77/128", "ppo": "15/128",
+              "ppo_k1": "-"},
+    "obstacle": {"pd": "-", "cesn": "0/256", "search": "-", "darc": "256/256", "ppo": "171/256",
+                 "ppo_k1": "-"},
     "circle": {"pd": "ground truth", "cesn": "worst", "darc": "close to PD", "ppo": "worse",
                "ppo_k1": "-"},
 }
@@ -508,7 +566,12 @@ PROTOCOL = {   # training seeds and episodes per training run: (full, --quick)
     "obstacle": dict(seeds=(4, 1), episodes=(5000, 150)),
     "circle": dict(seeds=(3, 1), episodes=(2000, 40)),
 }
-MODELS = ("pd", "cesn", "darc", "ppo", "ppo_k1")
+MODELS = ("pd", "cesn", "search", "darc", "ppo", "ppo_k1")
+# The search bound (search_contexts) per task: one plan per decision for reaching's two,
+# four phases of five decisions for the obstacle task (16 candidates x 10 iterations).
+SEARCH = {"reach": dict(phases=2), "obstacle": dict(phases=4)}
+SEARCH_QUICK = dict(population=4, iterations=2)
+CURVE_POINTS = 10     # test-set evaluations during each training run
 
 
 def evaluate_pd(task, goals):
@@ -529,34 +592,50 @@ def tracking_errors(paths):
     return np.abs(np.linalg.norm(paths[:, 1:] - CIRCLE_CENTER, axis=-1) - CIRCLE_RADIUS)
 
 
-def run_model(task, model, seed, episodes, cesn, sets):
+def test_score(task, result):
+    """One number for a run on its test goals: successes within 1 cm, or for the circle the
+    mean tracking error (m)."""
+    if task == "circle":
+        return float(tracking_errors(result["paths"]).mean())
+    return int(np.sum(result["final_distance"] < SUCCESS_RADIUS))
+
+
+def run_model(task, model, seed, episodes, cesn, sets, quick=False):
     """Train one model (DARC, PPO or PPO at k = 1) with one seed and evaluate it with its mean
-    action; PD and the CESN alone need no training. Returns per-episode results."""
+    action, also CURVE_POINTS times during training; PD, the CESN alone and the search need no
+    training. Returns per-episode results."""
     t0, curve, held = time.perf_counter(), [], None
     if model == "pd":
         test = evaluate_pd(task, sets["test"])
     elif model == "cesn":
         test = evaluate(None, task, sets["test"], cesn=cesn)
+    elif model == "search":
+        config = {**SEARCH[task], **(SEARCH_QUICK if quick else {})}
+        test = search_contexts(task, sets["test"], cesn, seed=seed, **config)
+        held = search_contexts(task, sets["heldout"], cesn, seed=seed, **config)
     else:
         net, k = (cesn if model == "darc" else None), (1 if model == "ppo_k1" else None)
+        every = max(1, episodes // CURVE_POINTS)
 
         def progress(agent, entry):
-            if not np.isfinite(entry["mean_return"]):
-                return                      # no episode ended in this update
-            curve.append((entry["episodes"], entry["mean_return"]))
-            if len(curve) % 20 == 0:
-                print(f"  {task:8s} {model:6s} seed {seed}  episodes {entry['episodes']:6d}"
-                      f"/{episodes}  mean return {entry['mean_return']:8.2f}  "
-                      f"{time.perf_counter() - t0:6.1f} s", flush=True)
+            if entry["episodes"] < every * (len(curve) + 1):
+                return
+            curve.append((entry["episodes"], test_score(
+                task, evaluate(agent.act, task, sets["test"], cesn=net, k=k))))
+            print(f"  {task:8s} {model:6s} seed {seed}  episodes {entry['episodes']:6d}/{episodes}"
+                  f"  mean return {entry['mean_return']:8.2f}  test {curve[-1][1]:.4g}  "
+                  f"{time.perf_counter() - t0:6.1f} s", flush=True)
 
-        agent, _ = train(task, sets["test"], episodes, cesn=net, k=k, seed=seed, log_every=0,
-                         callback=progress)
+        agent, history = train(task, sets["test"], episodes, cesn=net, k=k, seed=seed,
+                               log_every=0, callback=progress)
         test = evaluate(agent.act, task, sets["test"], cesn=net, k=k)
+        if not curve or curve[-1][0] != history[-1]["episodes"]:
+            curve.append((history[-1]["episodes"], test_score(task, test)))
         if "heldout" in sets:
             held = evaluate(agent.act, task, sets["heldout"], cesn=net, k=k)
     return {"task": task, "model": model, "seed": seed, "test": test, "heldout": held,
-            "curve": np.array(curve), "seconds": time.perf_counter() - t0,
-            "episodes": 0 if model in ("pd", "cesn") else episodes}
+            "curve": curve, "seconds": time.perf_counter() - t0,
+            "episodes": 0 if model in ("pd", "cesn", "search") else episodes}
 
 
 def mean_sem(x):
@@ -586,6 +665,14 @@ def summarize(task, runs):
         if mine[0]["heldout"] is not None:
             held = cat("final_distance", "heldout")
             entry["heldout_success"], entry["heldout_n"] = int(np.sum(held < SUCCESS_RADIUS)), len(held)
+        if model == "search":
+            entry["rollouts_per_target"] = mine[0]["test"]["rollouts"]
+        if mine[0]["curve"]:   # the seeds' curves share their episode counts
+            curves = np.array([r["curve"] for r in mine], float)           # (seeds, points, 2)
+            if task == "circle":
+                entry["tracking_error_curve"] = curves.mean(0).tolist()
+            else:
+                entry["success_curve"] = [[int(e), int(v)] for e, v in curves.sum(0) / [len(mine), 1]]
         out[model] = entry
     return out
 
@@ -602,13 +689,17 @@ def markdown_table(task, summary):
                     f" | {s['path_length_mean']:.3f} ± {s['path_length_sem']:.3f} | "
                     f"{s['collision_steps']} | {held} | {s['train_episodes']} | "
                     f"{s['train_seconds']:.0f} |")
+    if "search" in summary:
+        rows.append("\nsearch: the cross-entropy method per target over a few held contexts "
+                    f"({summary['search']['rollouts_per_target']} rollouts per target). It sees each "
+                    "target's outcome: not a policy, but a bound on what stage 2 can get from this CESN.")
     return "\n".join(rows)
 
 
 # ---------------------------------------------------------------------------------------
 # Figures (matplotlib's object API: no display needed)
 # ---------------------------------------------------------------------------------------
-COLORS = {"pd": "k", "cesn": "C0", "darc": "C3", "ppo": "C2", "ppo_k1": "C1"}
+COLORS = {"pd": "k", "cesn": "C0", "search": "C7", "darc": "C3", "ppo": "C2", "ppo_k1": "C1"}
 
 
 def _figure(ncols=1, size=(4.2, 4.0)):
@@ -679,18 +770,23 @@ def plot_bars(task, summary):
     return fig
 
 
-def plot_learning(task, runs):
-    """Mean training return per PPO update for the trained models, one line per seed."""
+def plot_learning(task, summary):
+    """Test-set success (or the circle's tracking error) of the mean action during training,
+    seeds pooled, beside the search bound and the models that need no training."""
     fig, (ax,) = _figure(1, (5.0, 3.2))
-    for r in runs:
-        if len(r["curve"]):
-            ax.plot(r["curve"][:, 0], r["curve"][:, 1], color=COLORS[r["model"]], lw=1,
-                    label=r["model"] if r["seed"] == 0 else None)
+    key = "tracking_error" if task == "circle" else "success"
+    for model, s in summary.items():
+        if key + "_curve" in s:
+            e, v = np.array(s[key + "_curve"]).T
+            ax.plot(e, v * 1000 if task == "circle" else v / s["n"], "o-", ms=3,
+                    color=COLORS[model], label=model)
+        elif model in ("pd", "cesn", "search"):
+            level = s["tracking_error_mean"] * 1000 if task == "circle" else s["success"] / s["n"]
+            ax.axhline(level, color=COLORS[model], ls="--", lw=1, label=model)
     ax.set_xlabel("training episodes")
-    ax.set_ylabel("mean episode return")
-    ax.set_title(f"{task}: learning curves")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=8)
+    ax.set_ylabel("tracking error (mm)" if task == "circle" else "test targets within 1 cm")
+    ax.set_title(f"{task}: learning curves (mean action)")
+    ax.legend(fontsize=8)
     return fig
 
 
@@ -725,12 +821,14 @@ def run_task(task, quick=False, seeds=None, episodes=None, out="results", worker
     for name, goals in sets.items() if task != "circle" else ():
         hits = np.sum(evaluate(None, task, goals, cesn=cesn)["final_distance"] < SUCCESS_RADIUS)
         stage1[f"cesn_{name}"] = f"{hits}/{len(goals)}"
-    print(f"[{task}] CESN fitted in {time.perf_counter() - t0:.1f} s; success within 1 cm: "
-          + ", ".join(f"{k} {v}" for k, v in stage1.items()), flush=True)
-    jobs = [(task, m, 0, 0, cesn, sets) for m in ("pd", "cesn")]
+    print(f"[{task}] CESN fitted in {time.perf_counter() - t0:.1f} s" + (
+        "; success within 1 cm: " + ", ".join(f"{k} {v}" for k, v in stage1.items())
+        if stage1 else ""), flush=True)
     # Longest jobs first, so the two workers finish together.
-    jobs += [(task, m, s, episodes, cesn, sets) for m in ("ppo_k1", "darc", "ppo")
-             for s in range(seeds)]
+    jobs = [(task, m, s, episodes, cesn, sets, quick) for m in ("ppo_k1", "darc", "ppo")
+            for s in range(seeds)]
+    jobs += [(task, m, 0, 0, cesn, sets, quick)
+             for m in ("search", "pd", "cesn") if m != "search" or task in SEARCH]
     if workers > 1:
         with worker_pool(workers) as pool:
             runs = pool.starmap(run_model, jobs, chunksize=1)
@@ -739,7 +837,7 @@ def run_task(task, quick=False, seeds=None, episodes=None, out="results", worker
     summary = summarize(task, runs)
     for name, fig in (("targets", plot_targets(task, sets)),
                       ("trajectories", plot_trajectories(task, runs, sets)),
-                      ("bars", plot_bars(task, summary)), ("learning", plot_learning(task, runs))):
+                      ("bars", plot_bars(task, summary)), ("learning", plot_learning(task, summary))):
         fig.savefig(os.path.join(out, f"{task}_{name}.png"), dpi=110)
     print(f"\n## {task} ({seeds} seeds x {episodes} episodes; {time.perf_counter() - t0:.0f} s)"
           f"\n\n{markdown_table(task, summary)}\n", flush=True)

@@ -604,6 +604,35 @@ def test_circle_goals_follow_the_circle_and_target_sets_are_sound():
     assert np.all(np.linalg.norm(sets["train"] - obstacle.center, axis=1) > obstacle.radius)
 
 
+def test_search_with_a_grid_of_one_phase_returns_the_grids_best():
+    cesn = darc.fit_task_cesn("reach", n_reservoir=60)
+    goals = darc.target_sets("reach")["test"][:6]
+    grid = np.stack(np.meshgrid(np.linspace(-1, 1, 5), np.linspace(-1, 1, 5)), -1).reshape(-1, 1, 2)
+    found = darc.search_contexts("reach", goals, cesn, phases=1, iterations=1, candidates=grid)
+    by_hand = np.stack([darc.evaluate(lambda obs, a=a: np.tile(a, (len(goals), 1)), "reach",
+                                      goals, cesn=cesn)["final_distance"] for a in grid[:, 0]])
+    assert np.array_equal(found["plan"][:, 0], grid[np.argmin(by_hand, axis=0), 0])
+    assert np.allclose(found["final_distance"], by_hand.min(axis=0), atol=1e-9)
+    assert found["rollouts"] == len(grid)
+    more = darc.search_contexts("reach", goals, cesn, phases=2, population=8, iterations=3)
+    assert more["rollouts"] == 24 and np.all(np.abs(more["plan"]) <= 1)
+    for bad in (dict(phases=3), dict(phases=0), dict(population=1), dict(iterations=0),
+                dict(phases=1, candidates=np.zeros((4, 2, 2)))):
+        with pytest.raises(ValueError):
+            darc.search_contexts("reach", goals, cesn, **bad)
+
+
+def test_success_curve_is_recorded_with_the_mean_action_and_ends_at_evaluate():
+    sets = darc.target_sets("reach")
+    cesn = darc.fit_task_cesn("reach", n_reservoir=60)
+    run = darc.run_model("reach", "darc", 0, 1200, cesn, sets)
+    episodes, successes = np.array(run["curve"]).T
+    assert len(episodes) >= 5 and np.all(np.diff(episodes) > 0) and episodes[-1] <= 1200
+    assert successes[-1] == np.sum(run["test"]["final_distance"] < darc.SUCCESS_RADIUS)
+    summary = darc.summarize("reach", [run])
+    assert summary["darc"]["success_curve"][-1] == [int(episodes[-1]), summary["darc"]["success"]]
+
+
 def test_worker_pool_gives_each_worker_its_share_of_the_cores():
     share = str(max(1, (os.cpu_count() or 1) // 2))
     saved = {name: os.environ.pop(name, None) for name in darc.BLAS_THREADS}
@@ -627,10 +656,14 @@ def test_darc_all_quick_runs_end_to_end(tmp_path):
     keys = {"success", "n", "final_distance_mean", "final_distance_sem", "path_length_mean",
             "path_length_sem", "collision_steps", "train_episodes", "train_seconds"}
     for task, models in summary.items():
-        for model in ("pd", "cesn", "darc", "ppo", "ppo_k1"):
+        for model in ("pd", "cesn", "darc", "ppo", "ppo_k1") + ("search",) * (task != "circle"):
             assert keys <= set(models[model]), (task, model)
         assert models["pd"]["n"] == (1 if task == "circle" else 64)
+        for model in ("darc", "ppo", "ppo_k1"):
+            curve = "tracking_error_curve" if task == "circle" else "success_curve"
+            assert len(models[model][curve]) >= 2, (task, model)
     assert summary["reach"]["darc"]["heldout_n"] == 64
+    assert summary["obstacle"]["search"]["rollouts_per_target"] == 8
     assert "tracking_error_sem" in summary["circle"]["darc"]
     assert len(list(out.glob("*.png"))) == 12
     assert "| darc |" in run.stdout
