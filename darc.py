@@ -283,9 +283,17 @@ class TaskEnv:
     observation in info["final_obs"]).
 
     goals: (n, 2) static targets, or (n, steps, 2) moving ones. Training draws one at random for
-    each episode; evaluate() runs each goal once."""
+    each episode; evaluate() runs each goal once.
+    delta (DARC only): the action changes the context instead of setting it, offset o <- clip(o +
+    delta a, -1, 1) from o = 0, and o joins the observation; time=True adds the fraction of the
+    episode left to it."""
 
-    def __init__(self, task, goals, num_envs=16, cesn=None, k=None, seed=0):
+    def __init__(self, task, goals, num_envs=16, cesn=None, k=None, seed=0, delta=None,
+                 time=False):
+        if delta is not None and (cesn is None or not 0 < delta <= 2):
+            raise ValueError(f"delta must be None or in (0, 2] and needs a CESN, got {delta!r}")
+        self.delta, self.time = delta, bool(time)
+        self.obs_dim = r2d.OBS_DIM + 2 * (delta is not None) + self.time
         self.task = TASKS[task] if isinstance(task, str) else task
         self.steps, self.k = self.task["steps"], k or self.task["k"]
         if self.steps % self.k:
@@ -303,10 +311,11 @@ class TaskEnv:
         self.goal_index = np.zeros(num_envs, int)
         self.t = np.zeros(num_envs, int)
         self.path_length, self.error_sum = np.zeros(num_envs), np.zeros(num_envs)
+        self.offset = np.zeros((num_envs, 2))    # the context set so far, in CONTEXT_RANGE units
 
     def _start(self, mask, goal_indices):
         """Start new episodes in the envs of mask, at the given goals."""
-        self.goal_index[mask], self.t[mask] = goal_indices, 0
+        self.goal_index[mask], self.t[mask], self.offset[mask] = goal_indices, 0, 0.0
         self.arms.reset(options={"target": self.goals[self.goal_index, 0], "reset_mask": mask})
         self.path_length[mask], self.error_sum[mask] = 0.0, 0.0
         if self.cesn is not None:
@@ -315,7 +324,10 @@ class TaskEnv:
     def _obs(self):
         q = self.arms.q
         goal = self.goals[self.goal_index, np.minimum(self.t, self.steps - 1)]
-        return np.hstack([np.cos(q), np.sin(q), q, self.arms.qdot, goal, self.arms.fingertip])
+        parts = [np.cos(q), np.sin(q), q, self.arms.qdot, goal, self.arms.fingertip]
+        parts += [self.offset] * (self.delta is not None)
+        parts += [(1.0 - self.t / self.steps)[:, None]] * self.time
+        return np.hstack(parts)
 
     def reset(self, seed=None, goal_indices=None):
         if seed is not None:
@@ -331,6 +343,8 @@ class TaskEnv:
         a = np.clip(np.asarray(action, float), -1.0, 1.0)
         if a.shape != (self.num_envs, 2) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite with shape ({self.num_envs}, 2)")
+        if self.delta is not None:
+            self.offset = a = np.clip(self.offset + self.delta * a, -1.0, 1.0)
         reward, hits, tips = np.zeros(self.num_envs), np.zeros(self.num_envs, int), []
         for _ in range(self.k):
             goal = self.goals[self.goal_index, self.t]
@@ -362,11 +376,11 @@ class TaskEnv:
         return obs, reward, done, np.zeros(self.num_envs, bool), info
 
 
-def evaluate(policy, task, goals, cesn=None, k=None):
+def evaluate(policy, task, goals, cesn=None, k=None, env_kw=None):
     """Run one episode per goal with policy(obs) -> actions (n, 2) (None: zero actions, i.e. the
     CESN alone). Returns a dict of per-episode arrays: final_distance, path_length,
     collision_steps, return, and the fingertip paths (n, steps + 1, 2)."""
-    env = TaskEnv(task, goals, num_envs=len(goals), cesn=cesn, k=k)
+    env = TaskEnv(task, goals, num_envs=len(goals), cesn=cesn, k=k, **(env_kw or {}))
     obs, _ = env.reset(goal_indices=np.arange(len(goals)))
     paths, total = [env.arms.fingertip[None]], np.zeros(len(goals))
     collisions = np.zeros(len(goals), int)
@@ -388,39 +402,43 @@ def open_loop(plan):
 
 
 def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, seed=0,
-                    candidates=None):
+                    candidates=None, init_std=0.5):
     """The cross-entropy method per goal over `phases` piecewise-constant DARC actions (context
     offsets in [-1, 1]^2, each held for an equal share of the episode's decisions), scored by
-    the final distance plus 1 m per collision step. Not a policy: it sees every goal's outcome;
+    the final distance (circle: the mean tracking error) plus 1 m per collision step. Not a policy: it sees every goal's outcome;
     it bounds what a stage-2 policy can get from this CESN. All goals x candidates run as one
-    batch. candidates (m, phases, 2), if given, is the first population (for every goal).
+    batch. candidates (m, phases, 2), if given, is the first population (for every goal);
+    init_std is the first population's spread around the CESN alone.
     Returns evaluate()'s dict for each goal's best plan, with "plan" (n, phases, 2) and
     "rollouts" per goal."""
     spec = TASKS[task]
     decisions = spec["steps"] // spec["k"]
     if not (isinstance(phases, int) and phases >= 1 and decisions % phases == 0):
         raise ValueError(f"phases must be a positive divisor of the {decisions} decisions")
-    if population < 2 or iterations < 1:
-        raise ValueError("need population >= 2 and iterations >= 1")
+    if population < 2 or iterations < 1 or not init_std > 0:
+        raise ValueError("need population >= 2, iterations >= 1 and init_std > 0")
     if candidates is not None:
         candidates = np.clip(np.asarray(candidates, float), -1.0, 1.0)
         if candidates.ndim != 3 or candidates.shape[1:] != (phases, 2):
             raise ValueError(f"candidates must have shape (m, {phases}, 2)")
     goals = np.asarray(goals, float)
     n, rng = len(goals), np.random.default_rng(seed)
-    mean, std = np.zeros((n, phases, 2)), np.full((n, phases, 2), 0.5)
+    mean, std = np.zeros((n, phases, 2)), np.full((n, phases, 2), float(init_std))
     best_plan, best_score, rollouts = np.zeros((n, phases, 2)), np.full(n, np.inf), 0
     for it in range(iterations):
         if it == 0 and candidates is not None:
             plans = np.repeat(candidates[None], n, axis=0)            # (n, m, phases, 2)
         else:
             noise = rng.standard_normal((n, population, phases, 2))
+            noise[:, 0] = 0.0     # the mean itself: the first one is the CESN alone
             plans = np.clip(mean[:, None] + std[:, None] * noise, -1.0, 1.0)
         m = plans.shape[1]
         out = evaluate(open_loop(np.repeat(plans.reshape(n * m, phases, 2), decisions // phases,
                                            axis=1)),
                        task, np.repeat(goals, m, axis=0), cesn=cesn)
-        score = (out["final_distance"] + 1.0 * out["collision_steps"]).reshape(n, m)
+        miss = (tracking_errors(out["paths"]).mean(1) if task == "circle"
+                else out["final_distance"])
+        score = (miss + 1.0 * out["collision_steps"]).reshape(n, m)
         rollouts += m
         order = np.argsort(score, axis=1)
         i = order[:, 0]
@@ -457,12 +475,13 @@ PPO_CONFIGS = {
 
 
 def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, log_every=5,
-          callback=None, **ppo_kw):
+          callback=None, env_kw=None, **ppo_kw):
     """Train PPO on the task for `episodes` episodes: DARC if cesn is given, else the torque
-    baseline. Returns the agent and its history (one entry per PPO update)."""
-    env = TaskEnv(task, goals, num_envs=num_envs, cesn=cesn, k=k, seed=seed)
+    baseline. env_kw goes to TaskEnv (delta, time). Returns the agent and its history (one
+    entry per PPO update)."""
+    env = TaskEnv(task, goals, num_envs=num_envs, cesn=cesn, k=k, seed=seed, **(env_kw or {}))
     config = {**PPO_CONFIGS[env.task["ppo"] if env.k > 1 else "k1"], **ppo_kw}
-    agent = ppo.PPO(r2d.OBS_DIM, r2d.ACT_DIM, seed=seed, **config)
+    agent = ppo.PPO(env.obs_dim, r2d.ACT_DIM, seed=seed, **config)
     history = agent.learn(env, episodes * (env.steps // env.k), callback=callback,
                           log_every=log_every, seed=seed)
     return agent, history
@@ -561,10 +580,16 @@ PAPER = {   # the paper's results, to print beside ours
     "circle": {"pd": "ground truth", "cesn": "worst", "darc": "close to PD", "ppo": "worse",
                "ppo_k1": "-"},
 }
-PROTOCOL = {   # training seeds and episodes per training run: (full, --quick)
-    "reach": dict(seeds=(2, 1), episodes=(20000, 300)),
-    "obstacle": dict(seeds=(4, 1), episodes=(5000, 150)),
-    "circle": dict(seeds=(3, 1), episodes=(2000, 40)),
+# Training seeds and episodes per training run, (full, --quick), the same for DARC and both PPO
+# baselines; DARC's TaskEnv options (README: the levers, 4 seeds each): the action as a change
+# of the context, with the context so far and the time left in the observation, reached 155/256
+# obstacle targets against 126/256 at 5,000 episodes, 181/256 at 15,000; on reaching (4 seeds,
+# 20,000) 223/256 against 217/256 and 210/256 held-out against 188/256; on the circle it was
+# worse (11.9 mm against 8.5 mm), and three times the episodes gave 7.8 mm.
+PROTOCOL = {
+    "reach": dict(seeds=(2, 1), episodes=(20000, 300), darc_env=dict(delta=1.0, time=True)),
+    "obstacle": dict(seeds=(4, 1), episodes=(15000, 150), darc_env=dict(delta=0.25, time=True)),
+    "circle": dict(seeds=(3, 1), episodes=(6000, 40)),
 }
 MODELS = ("pd", "cesn", "search", "darc", "ppo", "ppo_k1")
 # The search bound (search_contexts) per task: one plan per decision for reaching's two,
@@ -615,24 +640,25 @@ def run_model(task, model, seed, episodes, cesn, sets, quick=False):
         held = search_contexts(task, sets["heldout"], cesn, seed=seed, **config)
     else:
         net, k = (cesn if model == "darc" else None), (1 if model == "ppo_k1" else None)
+        env_kw = PROTOCOL[task].get("darc_env", {}) if model == "darc" else {}
         every = max(1, episodes // CURVE_POINTS)
 
         def progress(agent, entry):
             if entry["episodes"] < every * (len(curve) + 1):
                 return
             curve.append((entry["episodes"], test_score(
-                task, evaluate(agent.act, task, sets["test"], cesn=net, k=k))))
+                task, evaluate(agent.act, task, sets["test"], cesn=net, k=k, env_kw=env_kw))))
             print(f"  {task:8s} {model:6s} seed {seed}  episodes {entry['episodes']:6d}/{episodes}"
                   f"  mean return {entry['mean_return']:8.2f}  test {curve[-1][1]:.4g}  "
                   f"{time.perf_counter() - t0:6.1f} s", flush=True)
 
         agent, history = train(task, sets["test"], episodes, cesn=net, k=k, seed=seed,
-                               log_every=0, callback=progress)
-        test = evaluate(agent.act, task, sets["test"], cesn=net, k=k)
+                               log_every=0, callback=progress, env_kw=env_kw)
+        test = evaluate(agent.act, task, sets["test"], cesn=net, k=k, env_kw=env_kw)
         if not curve or curve[-1][0] != history[-1]["episodes"]:
             curve.append((history[-1]["episodes"], test_score(task, test)))
         if "heldout" in sets:
-            held = evaluate(agent.act, task, sets["heldout"], cesn=net, k=k)
+            held = evaluate(agent.act, task, sets["heldout"], cesn=net, k=k, env_kw=env_kw)
     return {"task": task, "model": model, "seed": seed, "test": test, "heldout": held,
             "curve": curve, "seconds": time.perf_counter() - t0,
             "episodes": 0 if model in ("pd", "cesn", "search") else episodes}
@@ -784,7 +810,7 @@ def plot_learning(task, summary):
             level = s["tracking_error_mean"] * 1000 if task == "circle" else s["success"] / s["n"]
             ax.axhline(level, color=COLORS[model], ls="--", lw=1, label=model)
     ax.set_xlabel("training episodes")
-    ax.set_ylabel("tracking error (mm)" if task == "circle" else "test targets within 1 cm")
+    ax.set_ylabel("tracking error (mm)" if task == "circle" else "share of test targets within 1 cm")
     ax.set_title(f"{task}: learning curves (mean action)")
     ax.legend(fontsize=8)
     return fig

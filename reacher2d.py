@@ -38,14 +38,35 @@ OBS_DIM, ACT_DIM = 12, 2
 
 
 class Box:
-    """A minimal stand-in for gymnasium.spaces.Box: shape, low, high."""
+    """A minimal stand-in for gymnasium.spaces.Box: shape, low, high, dtype, seed(), sample()
+    (uniform where bounded, Gaussian or exponential tails where not, as Gymnasium does) and
+    contains()."""
 
-    def __init__(self, low, high):
-        self.low, self.high = np.asarray(low, float), np.asarray(high, float)
+    def __init__(self, low, high, dtype=np.float64, seed=None):
+        self.dtype = np.dtype(dtype)
+        self.low, self.high = np.asarray(low, self.dtype), np.asarray(high, self.dtype)
+        if self.low.shape != self.high.shape or np.any(self.low > self.high):
+            raise ValueError("Box needs low <= high, of the same shape")
         self.shape = self.low.shape
+        self.seed(seed)
 
-    def sample(self, rng):
-        return rng.uniform(self.low, self.high)
+    def seed(self, seed=None):
+        self.np_random = np.random.default_rng(seed)
+
+    def sample(self):
+        lo, hi, rng = self.low, self.high, self.np_random
+        x = rng.uniform(np.where(np.isfinite(lo), lo, 0.0), np.where(np.isfinite(hi), hi, 1.0))
+        x = np.where(np.isinf(lo) & np.isinf(hi), rng.standard_normal(self.shape), x)
+        x = np.where(np.isfinite(lo) & np.isinf(hi), lo + rng.exponential(size=self.shape), x)
+        x = np.where(np.isinf(lo) & np.isfinite(hi), hi - rng.exponential(size=self.shape), x)
+        return x.astype(self.dtype)
+
+    def contains(self, x):
+        x = np.asarray(x)
+        return bool(x.shape == self.shape and np.all(x >= self.low) and np.all(x <= self.high))
+
+    def __repr__(self):
+        return f"Box({self.low.min()}, {self.high.max()}, {self.shape}, {self.dtype})"
 
 
 # ---------------------------------------------------------------------------------------

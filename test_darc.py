@@ -237,6 +237,19 @@ def test_vector_env_partial_reset_keeps_the_other_arms():
         r2d.Reacher2DVec(0)
 
 
+def test_box_samples_inside_itself_and_checks_membership():
+    box = r2d.Reacher2DVec(2).single_action_space
+    box.seed(0)
+    samples = np.array([box.sample() for _ in range(200)])
+    assert box.dtype == np.float64 and samples.shape == (200, 2)
+    assert all(box.contains(x) for x in samples) and samples.std(0).min() > 0.4
+    assert not box.contains([1.5, 0.0]) and not box.contains([0.0, 0.0, 0.0])
+    obs = r2d.Reacher2D().observation_space
+    assert obs.contains(np.zeros(r2d.OBS_DIM)) and np.all(np.isfinite(obs.sample()))
+    with pytest.raises(ValueError, match="low <= high"):
+        r2d.Box([1.0], [0.0])
+
+
 def _import_alone(module):
     with tempfile.TemporaryDirectory() as tmp:
         shutil.copy(os.path.join(HERE, module + ".py"), tmp)
@@ -631,6 +644,25 @@ def test_success_curve_is_recorded_with_the_mean_action_and_ends_at_evaluate():
     assert successes[-1] == np.sum(run["test"]["final_distance"] < darc.SUCCESS_RADIUS)
     summary = darc.summarize("reach", [run])
     assert summary["darc"]["success_curve"][-1] == [int(episodes[-1]), summary["darc"]["success"]]
+
+
+def test_delta_actions_integrate_the_context_and_extend_the_observation():
+    cesn = darc.fit_task_cesn("reach", n_reservoir=60)
+    goals = darc.target_sets("reach")["test"][:4]
+    env = darc.TaskEnv("reach", goals, num_envs=4, cesn=cesn, delta=0.25, time=True)
+    obs, _ = env.reset(goal_indices=np.arange(4))
+    assert obs.shape == (4, r2d.OBS_DIM + 3) and np.allclose(obs[:, -1], 1.0)
+    obs, *_ = env.step(np.full((4, 2), 0.8), autoreset=False)
+    assert np.allclose(env.offset, 0.2) and np.allclose(obs[:, 12:14], 0.2)
+    assert np.allclose(obs[:, -1], 0.5)
+    zero = darc.evaluate(None, "reach", goals, cesn=cesn, env_kw=dict(delta=0.25, time=True))
+    alone = darc.evaluate(None, "reach", goals, cesn=cesn)
+    assert np.allclose(zero["paths"], alone["paths"])       # a = 0 is the CESN alone here too
+    for bad in (dict(delta=0.0), dict(delta=3.0)):
+        with pytest.raises(ValueError, match="delta"):
+            darc.TaskEnv("reach", goals, cesn=cesn, **bad)
+    with pytest.raises(ValueError, match="delta"):
+        darc.TaskEnv("reach", goals, delta=0.25)            # the torque baseline has no context
 
 
 def test_worker_pool_gives_each_worker_its_share_of_the_cores():

@@ -1,0 +1,75 @@
+"""Stage-2 levers, measured: train DARC (or PPO) per config and seed, two at a time, and append
+test / held-out successes to a JSON-lines log. python sweep_stage2.py TASK LOG CONFIG [CONFIG ...]"""
+import json
+import sys
+import time
+
+import numpy as np
+
+import darc
+
+CONFIGS = {   # name: (model, episodes, TaskEnv options, PPO overrides)
+    "base": ("darc", 5000, {}, {}),
+    "delta": ("darc", 5000, dict(delta=0.25, time=True), {}),
+    "time": ("darc", 5000, dict(time=True), {}),
+    "rollout512": ("darc", 5000, {}, dict(rollout_steps=512)),
+    "delta_rollout512": ("darc", 5000, dict(delta=0.25, time=True), dict(rollout_steps=512)),
+    "std-1": ("darc", 5000, {}, dict(init_log_std=-1.0)),
+    "delta_std-1": ("darc", 5000, dict(delta=0.25, time=True), dict(init_log_std=-1.0)),
+    "delta_15k": ("darc", 15000, dict(delta=0.25, time=True), {}),
+    "base_15k": ("darc", 15000, {}, {}),
+    "delta0.1": ("darc", 5000, dict(delta=0.1, time=True), {}),
+    "delta0.5": ("darc", 5000, dict(delta=0.5, time=True), {}),
+    "ppo_base": ("ppo", 5000, {}, {}),
+    "ppo_time": ("ppo", 5000, dict(time=True), {}),
+    "circle_base": ("darc", 2000, {}, {}),
+    "circle_delta": ("darc", 2000, dict(delta=0.25, time=True), {}),
+    "circle_delta_std-2": ("darc", 2000, dict(delta=0.25, time=True), dict(init_log_std=-2.0)),
+    "circle_delta0.1_std-2": ("darc", 2000, dict(delta=0.1, time=True), dict(init_log_std=-2.0)),
+    "reach_delta0.5": ("darc", 20000, dict(delta=0.5, time=True), {}),
+    "reach_delta1": ("darc", 20000, dict(delta=1.0, time=True), {}),
+    "reach_base": ("darc", 20000, {}, {}),
+    "circle_6k": ("darc", 6000, {}, {}),
+    "circle_std-2.5": ("darc", 2000, {}, dict(init_log_std=-2.5)),
+    "circle_epochs30": ("darc", 2000, {}, dict(epochs=30)),
+    "delta_15k_epochs20": ("darc", 15000, dict(delta=0.25, time=True), dict(epochs=20)),
+    "delta_15k_rollout4096": ("darc", 15000, dict(delta=0.25, time=True), dict(rollout_steps=4096)),
+    "ppo_15k": ("ppo", 15000, {}, {}),
+    "reach_delta1_40k": ("darc", 40000, dict(delta=1.0, time=True), {}),
+}
+
+
+def job(task, name, seed, cesn, sets):
+    model, episodes, env_kw, ppo_kw = CONFIGS[name]
+    net = cesn if model == "darc" else None
+    t0 = time.perf_counter()
+    agent, _ = darc.train(task, sets["test"], episodes, cesn=net, seed=seed, log_every=0,
+                          env_kw=env_kw, **ppo_kw)
+    out = {"task": task, "config": name, "seed": seed, "episodes": episodes,
+           "seconds": round(time.perf_counter() - t0, 1)}
+    for part in sets.keys() & {"test", "heldout"}:
+        r = darc.evaluate(agent.act, task, sets[part], cesn=net, env_kw=env_kw)
+        out[part] = darc.test_score(task, r)      # successes, or the circle's tracking error
+        out[part + "_collision_steps"] = int(r["collision_steps"].sum())
+    return out
+
+
+if __name__ == "__main__":
+    task, log, names, seeds = sys.argv[1], sys.argv[2], sys.argv[3:], range(4)
+    cesn, sets = darc.fit_task_cesn(task), darc.target_sets(task)
+    with darc.worker_pool(2) as pool:
+        jobs = [(task, name, s, cesn, sets) for name in names for s in seeds]
+        for out in pool.starmap(job, jobs, chunksize=1):
+            with open(log, "a") as f:
+                f.write(json.dumps(out) + "\n")
+    rows = [json.loads(line) for line in open(log)]
+    for name in names:
+        mine = [r for r in rows if r["config"] == name and r["task"] == task]
+        if task == "circle":
+            score = f"{np.mean([r['test'] for r in mine]) * 1000:.2f} mm | -"
+        else:
+            score = (f"{sum(r['test'] for r in mine)}/{64 * len(mine)} | "
+                     f"{sum(r['heldout'] for r in mine)}/{64 * len(mine)}")
+        print(f"| {task} | {name} | {len(mine)} | {mine[0]['episodes']} | {score} | "
+              f"{sum(r['test_collision_steps'] for r in mine)} | "
+              f"{np.mean([r['seconds'] for r in mine]):.0f} |", flush=True)
