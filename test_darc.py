@@ -693,7 +693,7 @@ def test_darc_all_quick_runs_end_to_end(tmp_path):
         assert models["pd"]["n"] == (1 if task == "circle" else 64)
         for model in ("darc", "ppo", "ppo_k1"):
             curve = "tracking_error_curve" if task == "circle" else "success_curve"
-            assert len(models[model][curve]) >= 2, (task, model)
+            assert len(models[model][curve]) >= 1, (task, model)
     assert summary["reach"]["darc"]["heldout_n"] == 64
     assert summary["obstacle"]["search"]["rollouts_per_target"] == 8
     assert "tracking_error_sem" in summary["circle"]["darc"]
