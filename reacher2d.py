@@ -123,6 +123,43 @@ def obstacle_clearance(q, obstacle):
 
 
 # ---------------------------------------------------------------------------------------
+# Rendering (NumPy only)
+# ---------------------------------------------------------------------------------------
+RENDER_SIZE, RENDER_EXTENT = 240, 0.23    # pixels a side; metres from the base to the edge
+TRAIL = 40                                # fingertip positions kept for the trail
+
+
+def render_frame(q, target, trail=(), obstacle=None, size=RENDER_SIZE):
+    """One arm as a (size, size, 3) uint8 image: the reachable annulus, the obstacle, the
+    fingertip's recent trail (points (m, 2), oldest first), both links, the joints and the target."""
+    metre = size / (2 * RENDER_EXTENT)                                # pixels per metre
+    centres = (np.arange(size) + 0.5) / metre - RENDER_EXTENT
+    x, y = np.meshgrid(centres, centres[::-1])                        # row 0 at the top
+    p = np.stack([x, y], -1)
+    img = np.full((size, size, 3), 255, np.uint8)
+    for radius in (L1 + L2, abs(L1 - L2)):
+        img[np.abs(np.hypot(x, y) - radius) < 0.6 / metre] = 215
+    if obstacle is not None:
+        img[np.hypot(x - obstacle.center[0], y - obstacle.center[1]) < obstacle.radius] = (240, 160, 60)
+    trail = np.asarray(trail, float).reshape(-1, 2)
+    trail = trail[np.all(np.isfinite(trail), axis=1)]
+    if len(trail) > 1:   # sample each trail segment densely and set those pixels
+        s = np.linspace(0, 1, 8)[:, None, None]
+        pts = (trail[:-1] + s * (trail[1:] - trail[:-1])).reshape(-1, 2)
+        col = np.round((pts[:, 0] + RENDER_EXTENT) * metre - 0.5).astype(int)
+        row = np.round((RENDER_EXTENT - pts[:, 1]) * metre - 0.5).astype(int)
+        ok = (0 <= row) & (row < size) & (0 <= col) & (col < size)
+        img[row[ok], col[ok]] = (90, 140, 230)
+    joints = [np.zeros(2), elbow_position(q), forward_kinematics(q)]
+    for a, b in zip(joints[:-1], joints[1:]):
+        img[segment_circle_clearance(a, b, p, 0.0) < LINK_RADIUS * 0.8] = (70, 70, 70)
+    for j in joints:
+        img[np.hypot(x - j[0], y - j[1]) < 3 / metre] = (20, 20, 20)
+    img[np.hypot(x - target[0], y - target[1]) < 4 / metre] = (220, 40, 40)
+    return img
+
+
+# ---------------------------------------------------------------------------------------
 # Simulation
 # ---------------------------------------------------------------------------------------
 class Obstacle:
@@ -189,9 +226,14 @@ class Reacher2DVec:
     starts or stops touching its arm's sensor."""
 
     def __init__(self, num_envs, obstacle=None, damping=DAMPING, dt=DT, substeps=SUBSTEPS,
-                 seed=None):
+                 seed=None, render_mode=None, render_envs=(0,)):
         if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode, self.render_envs = render_mode, [int(i) for i in render_envs]
+        if not all(0 <= i < num_envs for i in self.render_envs) or not self.render_envs:
+            raise ValueError(f"render_envs must be indices of the {num_envs} arms")
         if damping < 0 or dt <= 0 or substeps < 1:
             raise ValueError("need damping >= 0, dt > 0 and substeps >= 1")
         n = self.num_envs = int(num_envs)
@@ -235,6 +277,7 @@ class Reacher2DVec:
                                               _FIELDS.ANGULAR_VELOCITY)]
         self._stride = layout.float_stride
         self._target = np.zeros((n, 2))
+        self._trail = np.full((n, TRAIL, 2), np.nan)     # kept only with a render_mode
         self.set_state(HOME_Q, (0.0, 0.0))
 
     _STATE = _FIELDS.ANGLE | _FIELDS.POSITION | _FIELDS.ANGULAR_VELOCITY
@@ -323,6 +366,8 @@ class Reacher2DVec:
                 body.angular_velocity, body.velocity = float(w), tuple(vel)  # sets the COG
                 self.space.reindex_shapes_for_body(body)
         self._read_state()
+        self._trail[mask] = np.nan
+        self._trail[mask, -1] = self._tip[mask]
 
     def in_collision(self):
         """(n,) bool: does a link overlap its arm's obstacle now? By pymunk's own shape query,
@@ -368,10 +413,22 @@ class Reacher2DVec:
             pymunk.batch.set_space_bodies(self.space, _FIELDS.TORQUE, self._torque_buf)
             self.space.step(h)
         self._read_state()
+        if self.render_mode is not None:
+            self._trail = np.concatenate([self._trail[:, 1:], self._tip[:, None]], axis=1)
         distance = np.linalg.norm(self._tip - self._target, axis=1)
         no = np.zeros(self.num_envs, bool)
         return self._obs(), -distance, no, no.copy(), {"distance": distance,
                                                        "collision": self._touching > 0}
+
+
+    def render(self):
+        """Gymnasium's render(): None without a render_mode; with "rgb_array", the arms of
+        render_envs side by side as one (RENDER_SIZE, RENDER_SIZE * len(render_envs), 3) uint8
+        image."""
+        if self.render_mode is None:
+            return None
+        return np.hstack([render_frame(self._q[i], self._target[i], self._trail[i], self.obstacle)
+                          for i in self.render_envs])
 
 
 class Reacher2D:
@@ -384,8 +441,9 @@ class Reacher2D:
     """
 
     def __init__(self, obstacle=None, damping=DAMPING, dt=DT, substeps=SUBSTEPS,
-                 max_episode_steps=None, seed=None):
-        self.vec = Reacher2DVec(1, obstacle, damping, dt, substeps, seed)
+                 max_episode_steps=None, seed=None, render_mode=None):
+        self.vec = Reacher2DVec(1, obstacle, damping, dt, substeps, seed, render_mode)
+        self.render_mode, self.render = render_mode, self.vec.render
         self.obstacle, self.damping, self.dt, self.substeps = obstacle, damping, dt, substeps
         self.max_episode_steps = max_episode_steps
         self.observation_space = self.vec.single_observation_space

@@ -250,6 +250,25 @@ def test_box_samples_inside_itself_and_checks_membership():
         r2d.Box([1.0], [0.0])
 
 
+def test_render_gives_an_image_that_follows_the_arm():
+    env = r2d.Reacher2D(obstacle=OBSTACLE, render_mode="rgb_array")
+    env.reset(options={"target": (0.1, 0.12)})
+    first = env.render()
+    assert first.shape == (r2d.RENDER_SIZE, r2d.RENDER_SIZE, 3) and first.dtype == np.uint8
+    assert r2d.RENDER_SIZE >= 200 and (first == (220, 40, 40)).all(-1).any()   # the target
+    for _ in range(10):
+        env.step([1.0, 0.5])
+    assert (env.render() != first).any(axis=-1).sum() > 100
+    assert r2d.Reacher2D().render() is None
+    grid = r2d.Reacher2DVec(3, render_mode="rgb_array", render_envs=(0, 2))
+    grid.reset(seed=0)
+    assert grid.render().shape == (r2d.RENDER_SIZE, 2 * r2d.RENDER_SIZE, 3)
+    with pytest.raises(ValueError, match="render_mode"):
+        r2d.Reacher2D(render_mode="human")
+    with pytest.raises(ValueError, match="render_envs"):
+        r2d.Reacher2DVec(2, render_mode="rgb_array", render_envs=(2,))
+
+
 def _import_alone(module):
     with tempfile.TemporaryDirectory() as tmp:
         shutil.copy(os.path.join(HERE, module + ".py"), tmp)
