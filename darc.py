@@ -93,7 +93,8 @@ class CESN:
         return drive
 
     def _advance(self, drive):
-        """Eq. 1-2 given the inputs' drive: x(t) = (1 - alpha) x(t-1) + alpha tanh(W_x x(t-1) + drive)."""
+        """Eq. 1-2 given the inputs' drive:
+        x(t) = (1 - alpha) x(t-1) + alpha tanh(W_x x(t-1) + drive)."""
         self.x = (1 - self.alpha) * self.x + self.alpha * np.tanh(self.x @ self.W_x.T + drive)
         return self.x
 
@@ -405,12 +406,13 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
                     candidates=None, init_std=0.5):
     """The cross-entropy method per goal over `phases` piecewise-constant DARC actions (context
     offsets in [-1, 1]^2, each held for an equal share of the episode's decisions), scored by
-    the final distance (circle: the mean tracking error) plus 1 m per collision step. Not a policy: it sees every goal's outcome;
-    it bounds what a stage-2 policy can get from this CESN. All goals x candidates run as one
-    batch. candidates (m, phases, 2), if given, is the first population (for every goal);
-    init_std is the first population's spread around the CESN alone.
-    Returns evaluate()'s dict for each goal's best plan, with "plan" (n, phases, 2) and
-    "rollouts" per goal."""
+    the final distance (circle: the mean tracking error) plus 1 m per collision step.
+
+    Not a policy: it sees every goal's outcome, so it bounds what a stage-2 policy can get from
+    this CESN. All goals x candidates run as one batch. candidates (m, phases, 2), if given, is
+    the first population (for every goal); init_std is the first population's spread around
+    the CESN alone. Returns evaluate()'s dict for each goal's best plan, with "plan"
+    (n, phases, 2) and "rollouts" per goal."""
     spec = TASKS[task]
     decisions = spec["steps"] // spec["k"]
     if not (isinstance(phases, int) and phases >= 1 and decisions % phases == 0):
@@ -430,7 +432,7 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
             plans = np.repeat(candidates[None], n, axis=0)            # (n, m, phases, 2)
         else:
             noise = rng.standard_normal((n, population, phases, 2))
-            noise[:, 0] = 0.0     # the mean itself: the first one is the CESN alone
+            noise[:, 0] = 0.0     # the mean itself (at first, the CESN alone) stays a candidate
             plans = np.clip(mean[:, None] + std[:, None] * noise, -1.0, 1.0)
         m = plans.shape[1]
         out = evaluate(open_loop(np.repeat(plans.reshape(n * m, phases, 2), decisions // phases,
@@ -694,11 +696,14 @@ def summarize(task, runs):
         if model == "search":
             entry["rollouts_per_target"] = mine[0]["test"]["rollouts"]
         if mine[0]["curve"]:   # the seeds' curves share their episode counts
-            curves = np.array([r["curve"] for r in mine], float)           # (seeds, points, 2)
-            if task == "circle":
-                entry["tracking_error_curve"] = curves.mean(0).tolist()
+            curves = np.array([r["curve"] for r in mine], float)   # (seeds, points, 2)
+            episodes = curves[0, :, 0].astype(int).tolist()
+            if task == "circle":   # the seeds' mean error; successes add up like "success"
+                mean = curves[:, :, 1].mean(0).tolist()
+                entry["tracking_error_curve"] = [[e, v] for e, v in zip(episodes, mean)]
             else:
-                entry["success_curve"] = [[int(e), int(v)] for e, v in curves.sum(0) / [len(mine), 1]]
+                total = curves[:, :, 1].sum(0).astype(int).tolist()
+                entry["success_curve"] = [[e, v] for e, v in zip(episodes, total)]
         out[model] = entry
     return out
 
@@ -717,8 +722,9 @@ def markdown_table(task, summary):
                     f"{s['train_seconds']:.0f} |")
     if "search" in summary:
         rows.append("\nsearch: the cross-entropy method per target over a few held contexts "
-                    f"({summary['search']['rollouts_per_target']} rollouts per target). It sees each "
-                    "target's outcome: not a policy, but a bound on what stage 2 can get from this CESN.")
+                    f"({summary['search']['rollouts_per_target']} rollouts per target). It sees "
+                    "each target's outcome: not a policy, but a bound on what stage 2 can get "
+                    "from this CESN.")
     return "\n".join(rows)
 
 
@@ -810,7 +816,8 @@ def plot_learning(task, summary):
             level = s["tracking_error_mean"] * 1000 if task == "circle" else s["success"] / s["n"]
             ax.axhline(level, color=COLORS[model], ls="--", lw=1, label=model)
     ax.set_xlabel("training episodes")
-    ax.set_ylabel("tracking error (mm)" if task == "circle" else "share of test targets within 1 cm")
+    ax.set_ylabel("tracking error (mm)" if task == "circle"
+                  else "share of test targets within 1 cm")
     ax.set_title(f"{task}: learning curves (mean action)")
     ax.legend(fontsize=8)
     return fig

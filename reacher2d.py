@@ -131,7 +131,8 @@ TRAIL = 40                                # fingertip positions kept for the tra
 
 def render_frame(q, target, trail=(), obstacle=None, size=RENDER_SIZE):
     """One arm as a (size, size, 3) uint8 image: the reachable annulus, the obstacle, the
-    fingertip's recent trail (points (m, 2), oldest first), both links, the joints and the target."""
+    fingertip's recent trail (points (m, 2), oldest first), both links, the joints and the
+    target."""
     metre = size / (2 * RENDER_EXTENT)                                # pixels per metre
     centres = (np.arange(size) + 0.5) / metre - RENDER_EXTENT
     x, y = np.meshgrid(centres, centres[::-1])                        # row 0 at the top
@@ -140,7 +141,8 @@ def render_frame(q, target, trail=(), obstacle=None, size=RENDER_SIZE):
     for radius in (L1 + L2, abs(L1 - L2)):
         img[np.abs(np.hypot(x, y) - radius) < 0.6 / metre] = 215
     if obstacle is not None:
-        img[np.hypot(x - obstacle.center[0], y - obstacle.center[1]) < obstacle.radius] = (240, 160, 60)
+        inside = np.hypot(x - obstacle.center[0], y - obstacle.center[1]) < obstacle.radius
+        img[inside] = (240, 160, 60)
     trail = np.asarray(trail, float).reshape(-1, 2)
     trail = trail[np.all(np.isfinite(trail), axis=1)]
     if len(trail) > 1:   # sample each trail segment densely and set those pixels
@@ -349,7 +351,8 @@ class Reacher2DVec:
 
     def set_state(self, q, qdot, mask=None):
         """Place the arms in mask (default: all) at joint angles q with joint velocities qdot
-        ((n, 2) or (2,)). The bodies are set one by one: this runs once per episode, not per step."""
+        ((n, 2) or (2,)). The bodies are set one by one: this runs once per episode, not per
+        step."""
         n, mask = self.num_envs, self._mask(mask)
         q, qdot = _check_rows("q", q, n), _check_rows("qdot", qdot, n)
         angle = np.stack([q[:, 0], q[:, 0] + q[:, 1]], 1)           # link angles (n, 2)

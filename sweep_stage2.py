@@ -36,6 +36,8 @@ CONFIGS = {   # name: (model, episodes, TaskEnv options, PPO overrides)
     "delta_15k_rollout4096": ("darc", 15000, dict(delta=0.25, time=True), dict(rollout_steps=4096)),
     "ppo_15k": ("ppo", 15000, {}, {}),
     "reach_delta1_40k": ("darc", 40000, dict(delta=1.0, time=True), {}),
+    "delta_30k": ("darc", 30000, dict(delta=0.25, time=True), {}),
+    "circle_15k": ("darc", 15000, {}, {}),
 }
 
 
