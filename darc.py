@@ -346,7 +346,7 @@ class TaskEnv:
             raise ValueError(f"action must be finite with shape ({self.num_envs}, 2)")
         if self.delta is not None:
             self.offset = a = np.clip(self.offset + self.delta * a, -1.0, 1.0)
-        reward, hits, tips = np.zeros(self.num_envs), np.zeros(self.num_envs, int), []
+        reward, hits, tips, qs = np.zeros(self.num_envs), np.zeros(self.num_envs, int), [], []
         for _ in range(self.k):
             goal = self.goals[self.goal_index, self.t]
             if self.cesn is None:
@@ -364,11 +364,12 @@ class TaskEnv:
             reward += running_reward(self.task, distance, hit)
             hits += hit
             tips.append(tip)
+            qs.append(self.arms.q)
         done = self.t >= self.steps
         reward[done] += terminal_reward(self.task, distance, self.path_length,
                                         self.error_sum / self.steps)[done]
         info = {"distance": distance, "collision_steps": hits, "tips": np.array(tips),
-                "path_length": self.path_length.copy()}
+                "q": np.array(qs), "action": a, "path_length": self.path_length.copy()}
         obs = self._obs()
         if done.any() and autoreset:
             info["final_obs"] = np.where(done[:, None], obs, np.nan)
@@ -383,17 +384,23 @@ def evaluate(policy, task, goals, cesn=None, k=None, env_kw=None):
     collision_steps, return, and the fingertip paths (n, steps + 1, 2)."""
     env = TaskEnv(task, goals, num_envs=len(goals), cesn=cesn, k=k, **(env_kw or {}))
     obs, _ = env.reset(goal_indices=np.arange(len(goals)))
-    paths, total = [env.arms.fingertip[None]], np.zeros(len(goals))
-    collisions = np.zeros(len(goals), int)
+    paths, qs, actions = [env.arms.fingertip[None]], [env.arms.q[None]], []
+    total, collisions = np.zeros(len(goals)), np.zeros(len(goals), int)
     for _ in range(env.steps // env.k):
         action = np.zeros((len(goals), 2)) if policy is None else policy(obs)
         obs, reward, done, _, info = env.step(action, autoreset=False)
         total += reward
         collisions += info["collision_steps"]
         paths.append(info["tips"])
-    return {"final_distance": info["distance"], "path_length": info["path_length"],
-            "collision_steps": collisions, "return": total,
-            "paths": np.concatenate(paths).transpose(1, 0, 2)}
+        qs.append(info["q"])
+        actions.append(np.repeat(info["action"][:, None], env.k, axis=1))
+    out = {"final_distance": info["distance"], "path_length": info["path_length"],
+           "collision_steps": collisions, "return": total,
+           "paths": np.concatenate(paths).transpose(1, 0, 2),
+           "q": np.concatenate(qs).transpose(1, 0, 2)}
+    if cesn is not None:   # the context the CESN got at every step (n, steps, 2)
+        out["contexts"] = env.goals + CONTEXT_RANGE * np.concatenate(actions, axis=1)
+    return out
 
 
 def open_loop(plan):
@@ -599,6 +606,8 @@ MODELS = ("pd", "cesn", "search", "darc", "ppo", "ppo_k1")
 SEARCH = {"reach": dict(phases=2), "obstacle": dict(phases=4)}
 SEARCH_QUICK = dict(population=4, iterations=2)
 CURVE_POINTS = 10     # test-set evaluations during each training run
+ANIMATION = {"reach": dict(episodes=(0, 1, 2), stride=2), "obstacle": dict(episodes=(0, 1, 2), stride=4),
+             "circle": dict(episodes=(0,), stride=6)}   # test goals shown, steps per frame
 
 
 def evaluate_pd(task, goals):
@@ -611,7 +620,7 @@ def evaluate_pd(task, goals):
     return {"final_distance": np.linalg.norm(paths[:, -1] - goal[:, -1], axis=1),
             "path_length": np.linalg.norm(np.diff(paths, axis=1), axis=2).sum(1),
             "collision_steps": np.array([d["collisions"].sum() for d in demos]),
-            "paths": paths}
+            "paths": paths, "q": np.stack([d["q"] for d in demos])}
 
 
 def tracking_errors(paths):
@@ -627,7 +636,7 @@ def test_score(task, result):
     return int(np.sum(result["final_distance"] < SUCCESS_RADIUS))
 
 
-def run_model(task, model, seed, episodes, cesn, sets, quick=False):
+def run_model(task, model, seed, episodes, cesn, sets, quick=False, save_dir=None):
     """Train one model (DARC, PPO or PPO at k = 1) with one seed and evaluate it with its mean
     action, also CURVE_POINTS times during training; PD, the CESN alone and the search need no
     training. Returns per-episode results."""
@@ -661,9 +670,50 @@ def run_model(task, model, seed, episodes, cesn, sets, quick=False):
             curve.append((history[-1]["episodes"], test_score(task, test)))
         if "heldout" in sets:
             held = evaluate(agent.act, task, sets["heldout"], cesn=net, k=k, env_kw=env_kw)
+        if save_dir is not None:
+            agent.save(os.path.join(save_dir, model_file(task, model, seed)))
     return {"task": task, "model": model, "seed": seed, "test": test, "heldout": held,
             "curve": curve, "seconds": time.perf_counter() - t0,
             "episodes": 0 if model in ("pd", "cesn", "search") else episodes}
+
+
+TRAINED_FORMAT = "darc.trained/1"
+TRAINED = ("darc", "ppo", "ppo_k1")
+
+
+def model_file(task, model, seed):
+    return f"{task}_{model}_seed{seed}.npz"
+
+
+def save_trained(task, cesn, seeds, episodes, directory):
+    """The manifest of a task's trained models in directory/models: what load_trained needs."""
+    cesn.save(os.path.join(directory, f"{task}_cesn.npz"))
+    manifest = {"format": TRAINED_FORMAT, "task": task, "episodes": episodes,
+                "cesn": f"{task}_cesn.npz", "darc_env": PROTOCOL[task].get("darc_env", {}),
+                "files": {m: [model_file(task, m, s) for s in range(seeds)] for m in TRAINED}}
+    with open(os.path.join(directory, f"{task}.json"), "w") as f:
+        json.dump(manifest, f, indent=1)
+
+
+def load_trained(task, directory="results"):
+    """The models that `python darc.py` trained for a task, without training: {"cesn": CESN,
+    "darc": [PPO per seed], "ppo": [...], "ppo_k1": [...], "darc_env": DARC's TaskEnv options}."""
+    models = os.path.join(directory, "models")
+    try:
+        with open(os.path.join(models, f"{task}.json")) as f:
+            manifest = json.load(f)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"no trained models for {task!r} in {models} ({e}); "
+                         f"`python darc.py {task}` writes them") from None
+    if manifest.get("format") != TRAINED_FORMAT or manifest.get("task") != task:
+        raise ValueError(f"{models}/{task}.json was written by another version of darc.py "
+                         f"(format {manifest.get('format')!r}, expected {TRAINED_FORMAT!r})")
+    out = {"cesn": CESN.load(os.path.join(models, manifest["cesn"])),
+           "darc_env": manifest["darc_env"]}
+    for model in TRAINED:
+        out[model] = [ppo.PPO.load(os.path.join(models, name))
+                      for name in manifest["files"][model]]
+    return out
 
 
 def mean_sem(x):
@@ -823,6 +873,61 @@ def plot_learning(task, summary):
     return fig
 
 
+def plot_contexts(task, result, goals, n=4):
+    """DARC's context beside the target over the episode, for the first n goals: the context it
+    set (circles, joined in time order), the target (x, or the moving target's path) and the
+    fingertip path it produced (thin)."""
+    fig, (ax,) = _figure()
+    draw_workspace(ax, TASKS[task]["obstacle"])
+    goals = np.asarray(goals, float).reshape(len(goals), -1, 2)
+    for i in range(min(n, len(goals))):
+        color = f"C{i}"
+        ax.plot(*result["paths"][i].T, color=color, lw=0.8, alpha=0.6)
+        ax.plot(*goals[i].T, "--" if goals.shape[1] > 1 else "x", color=color, ms=8, mew=2)
+        ax.plot(*result["contexts"][i, ::TASKS[task]["k"]].T, "o-", color=color, mfc="none",
+                ms=4, lw=0.8)
+    ax.set_title(f"{task}: DARC's contexts (o) and targets")
+    return fig
+
+
+def animate(task, results, goals, path, episodes=(0,), stride=2, fps=15, dpi=60):
+    """Write an animated GIF of several models on the same goals, side by side: results maps a
+    model name to its evaluate() (or evaluate_pd()) dict; the episodes play one after another,
+    every stride-th step a frame. A model with "contexts" (DARC) also shows the context it set,
+    a circle that moves while the target stays put. Returns the number of frames."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    names = list(results)
+    fig, axes = _figure(len(names), (2.6, 2.7))
+    goals = np.asarray(goals, float).reshape(len(goals), -1, 2)
+    steps = TASKS[task]["steps"]
+    frames = [(e, t) for e in episodes for t in range(0, steps + 1, stride)]
+    drawn = []
+    for ax, name in zip(axes, names):
+        draw_workspace(ax, TASKS[task]["obstacle"])
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title(name, fontsize=10)
+        drawn.append([ax.plot([], [], style, **kw)[0] for style, kw in (
+            ("-", dict(color=COLORS.get(name, "C3"), lw=1)),                       # trail
+            ("-o", dict(color="0.3", lw=3, ms=3)),                                  # arm
+            ("x", dict(color="k", ms=8, mew=2)),                                    # target
+            ("o", dict(color=COLORS.get(name, "C3"), mfc="none", ms=9, mew=1.5)))])  # context
+
+    def draw(frame):
+        e, t = frame
+        for name, (trail, arm, target, context) in zip(names, drawn):
+            r, q = results[name], results[name]["q"][e, t]
+            trail.set_data(*r["paths"][e, :t + 1].T)
+            arm.set_data(*np.vstack([[0, 0], r2d.elbow_position(q), r2d.forward_kinematics(q)]).T)
+            target.set_data(*goals[e, min(t, goals.shape[1] - 1), :, None])
+            if "contexts" in r:
+                context.set_data(*r["contexts"][e, min(t, steps - 1), :, None])
+        return [a for artists in drawn for a in artists]
+
+    FuncAnimation(fig, draw, frames=frames).save(path, writer=PillowWriter(fps=fps), dpi=dpi)
+    return len(frames)
+
+
 # ---------------------------------------------------------------------------------------
 # One command: python darc.py [reach|obstacle|circle|all] [--quick] ...
 # ---------------------------------------------------------------------------------------
@@ -857,8 +962,10 @@ def run_task(task, quick=False, seeds=None, episodes=None, out="results", worker
     print(f"[{task}] CESN fitted in {time.perf_counter() - t0:.1f} s" + (
         "; success within 1 cm: " + ", ".join(f"{k} {v}" for k, v in stage1.items())
         if stage1 else ""), flush=True)
+    models = os.path.join(out, "models")
+    os.makedirs(models, exist_ok=True)
     # Longest jobs first, so the two workers finish together.
-    jobs = [(task, m, s, episodes, cesn, sets, quick) for m in ("ppo_k1", "darc", "ppo")
+    jobs = [(task, m, s, episodes, cesn, sets, quick, models) for m in ("ppo_k1", "darc", "ppo")
             for s in range(seeds)]
     jobs += [(task, m, 0, 0, cesn, sets, quick)
              for m in ("search", "pd", "cesn") if m != "search" or task in SEARCH]
@@ -867,8 +974,13 @@ def run_task(task, quick=False, seeds=None, episodes=None, out="results", worker
             runs = pool.starmap(run_model, jobs, chunksize=1)
     else:
         runs = [run_model(*job) for job in jobs]
+    save_trained(task, cesn, seeds, episodes, models)
     summary = summarize(task, runs)
-    for name, fig in (("targets", plot_targets(task, sets)),
+    seed0 = {r["model"]: r["test"] for r in runs if r["seed"] == 0}
+    animate(task, {m: seed0[m] for m in ("pd", "cesn", "darc", "ppo")}, sets["test"],
+            os.path.join(out, f"{task}.gif"), **ANIMATION[task])
+    for name, fig in (("contexts", plot_contexts(task, seed0["darc"], sets["test"])),
+                      ("targets", plot_targets(task, sets)),
                       ("trajectories", plot_trajectories(task, runs, sets)),
                       ("bars", plot_bars(task, summary)), ("learning", plot_learning(task, summary))):
         fig.savefig(os.path.join(out, f"{task}_{name}.png"), dpi=110)

@@ -562,7 +562,8 @@ def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q):
     moving ones, tracked through their inverse kinematics at every step.
     One dict per episode with arrays context (T, 2) = target, trajectory (T, 4) =
     [tip_x, tip_y, u1, u2] (u the action in [-1, 1]), feedback (T, 4) = [q1, q2, qdot1, qdot2],
-    plus collisions (T,) bool and reference (T, 2), the PD set-point. Row t holds the feedback
+    plus collisions (T,) bool, reference (T, 2), the PD set-point, and q (T + 1, 2), the joint
+    angles from the start to the end. Row t holds the feedback
     the controller saw and the action it took at step t, and the fingertip that action produced."""
     targets = np.asarray(targets, float)
     if targets.ndim == 1:
@@ -590,8 +591,9 @@ def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q):
         _, _, _, _, info = env.step(u)
         traj[:, t] = np.hstack([env.fingertip, u])
         hit[:, t] = info["collision"]
+    q = np.concatenate([fb[:, :, :2], env.q[:, None]], axis=1)    # the joint path, T + 1 rows
     return [{"context": context[i].copy(), "trajectory": traj[i], "feedback": fb[i],
-             "collisions": hit[i], "reference": q_ref[i]} for i in range(n)]
+             "collisions": hit[i], "reference": q_ref[i], "q": q[i]} for i in range(n)]
 
 
 # ---------------------------------------------------------------------------------------

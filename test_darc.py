@@ -684,6 +684,40 @@ def test_delta_actions_integrate_the_context_and_extend_the_observation():
         darc.TaskEnv("reach", goals, delta=0.25)            # the torque baseline has no context
 
 
+def test_load_trained_reproduces_the_committed_reaching_success(tmp_path):
+    # Evaluated as in the run: a fresh process whose BLAS has one thread, like each worker.
+    code = ("import json, numpy as np, darc; t = darc.load_trained('reach'); "
+            "goals = darc.target_sets('reach')['test']; "
+            "print(sum(int(np.sum(darc.evaluate(a.act, 'reach', goals, cesn=t['cesn'], "
+            "env_kw=t['darc_env'])['final_distance'] < darc.SUCCESS_RADIUS)) for a in t['darc']))")
+    one = {name: "1" for name in darc.BLAS_THREADS}
+    run = subprocess.run([sys.executable, "-c", code], cwd=HERE, capture_output=True, text=True,
+                         env={**os.environ, **one}, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    with open(os.path.join(HERE, "results", "summary.json")) as f:
+        assert int(run.stdout.split()[-1]) == json.load(f)["reach"]["darc"]["success"]
+    with pytest.raises(ValueError, match="no trained models"):
+        darc.load_trained("reach", str(tmp_path))
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "reach.json").write_text(json.dumps({"format": "darc.trained/0"}))
+    with pytest.raises(ValueError, match="another version"):
+        darc.load_trained("reach", str(tmp_path))
+
+
+def test_animate_writes_a_gif_with_the_frames_asked_for(tmp_path):
+    from PIL import Image      # Pillow comes with matplotlib
+    cesn = darc.fit_task_cesn("reach", n_reservoir=60)
+    goals = darc.target_sets("reach")["test"][:2]
+    results = {"pd": darc.evaluate_pd("reach", goals),
+               "darc": darc.evaluate(lambda obs: np.full((2, 2), 0.5), "reach", goals, cesn=cesn)}
+    assert results["darc"]["contexts"].shape == (2, 50, 2)
+    assert np.allclose(results["darc"]["contexts"], goals[:, None] + 0.1)
+    n = darc.animate("reach", results, goals, str(tmp_path / "a.gif"), episodes=(0, 1), stride=5)
+    assert n == 22
+    with Image.open(tmp_path / "a.gif") as gif:
+        assert gif.n_frames == 22
+
+
 def test_worker_pool_gives_each_worker_its_share_of_the_cores():
     share = str(max(1, (os.cpu_count() or 1) // 2))
     saved = {name: os.environ.pop(name, None) for name in darc.BLAS_THREADS}
@@ -716,7 +750,10 @@ def test_darc_all_quick_runs_end_to_end(tmp_path):
     assert summary["reach"]["darc"]["heldout_n"] == 64
     assert summary["obstacle"]["search"]["rollouts_per_target"] == 8
     assert "tracking_error_sem" in summary["circle"]["darc"]
-    assert len(list(out.glob("*.png"))) == 12
+    assert len(list(out.glob("*.png"))) == 15 and len(list(out.glob("*.gif"))) == 3
+    for task in summary:   # every trained model is kept, and loads without training
+        trained = darc.load_trained(task, str(out))
+        assert all(len(trained[m]) == 1 for m in ("darc", "ppo", "ppo_k1"))
     assert "| darc |" in run.stdout
     bad = subprocess.run([sys.executable, "darc.py", "reach", "--episodes", "0"], cwd=HERE,
                          capture_output=True, text=True)
