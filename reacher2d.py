@@ -262,7 +262,8 @@ class Reacher2DVec:
                 self.sensors.append(sensor)
                 self._arm_of[sensor] = i
         self._touching = np.zeros(n, int)    # links touching the arm's own sensor
-        self.space.on_collision(LINK, SENSOR, begin=self._touch, separate=self._untouch)
+        self.space.on_collision(LINK, SENSOR, begin=lambda arb, space, data: self._contact(arb, 1),
+                                separate=lambda arb, space, data: self._contact(arb, -1))
 
         # pymunk.batch lists the bodies in the space's own order (with the static body among
         # them once it holds a shape): find each link's record by its id.
@@ -305,15 +306,11 @@ class Reacher2DVec:
             self.space.add(joint)
         return upper, fore
 
-    def _touch(self, arbiter, space, data):
+    def _contact(self, arbiter, change):
+        """Count a link starting (+1) or stopping (-1) to touch its own arm's sensor."""
         link, sensor = arbiter.shapes
         if self._arm_of[link] == self._arm_of[sensor]:
-            self._touching[self._arm_of[link]] += 1
-
-    def _untouch(self, arbiter, space, data):
-        link, sensor = arbiter.shapes
-        if self._arm_of[link] == self._arm_of[sensor]:
-            self._touching[self._arm_of[link]] -= 1
+            self._touching[self._arm_of[link]] += change
 
     # -- state ---------------------------------------------------------------------------
     def _read_state(self):
