@@ -287,13 +287,16 @@ class TaskEnv:
     each episode; evaluate() runs each goal once.
     delta (DARC only): the action changes the context instead of setting it, offset o <- clip(o +
     delta a, -1, 1) from o = 0, and o joins the observation; time=True adds the fraction of the
-    episode left to it."""
+    episode left to it. focus in [0, 1): training draws goal g with probability proportional to
+    1 - focus s_g, s_g its running success rate (0: uniformly, as in the paper)."""
 
     def __init__(self, task, goals, num_envs=16, cesn=None, k=None, seed=0, delta=None,
-                 time=False):
+                 time=False, focus=0.0):
         if delta is not None and (cesn is None or not 0 < delta <= 2):
             raise ValueError(f"delta must be None or in (0, 2] and needs a CESN, got {delta!r}")
-        self.delta, self.time = delta, bool(time)
+        if not 0 <= focus < 1:
+            raise ValueError(f"focus must be in [0, 1), got {focus!r}")
+        self.delta, self.time, self.focus = delta, bool(time), float(focus)
         self.obs_dim = r2d.OBS_DIM + 2 * (delta is not None) + self.time
         self.task = TASKS[task] if isinstance(task, str) else task
         self.steps, self.k = self.task["steps"], k or self.task["k"]
@@ -313,6 +316,7 @@ class TaskEnv:
         self.t = np.zeros(num_envs, int)
         self.path_length, self.error_sum = np.zeros(num_envs), np.zeros(num_envs)
         self.offset = np.zeros((num_envs, 2))    # the context set so far, in CONTEXT_RANGE units
+        self.success_rate = np.zeros(len(goals))
 
     def _start(self, mask, goal_indices):
         """Start new episodes in the envs of mask, at the given goals."""
@@ -321,6 +325,13 @@ class TaskEnv:
         self.path_length[mask], self.error_sum[mask] = 0.0, 0.0
         if self.cesn is not None:
             self.cesn.x[mask] = 0.0
+
+    def _draw(self, n):
+        """n goal indices for new training episodes."""
+        if not self.focus:
+            return self.rng.integers(len(self.goals), size=n)
+        weight = 1.0 - self.focus * self.success_rate
+        return self.rng.choice(len(self.goals), size=n, p=weight / weight.sum())
 
     def _obs(self):
         q = self.arms.q
@@ -336,7 +347,7 @@ class TaskEnv:
         if self.cesn is not None:
             self.cesn.reset(self.num_envs)
         if goal_indices is None:
-            goal_indices = self.rng.integers(len(self.goals), size=self.num_envs)
+            goal_indices = self._draw(self.num_envs)
         self._start(np.ones(self.num_envs, bool), goal_indices)
         return self._obs(), {}
 
@@ -372,8 +383,11 @@ class TaskEnv:
                 "q": np.array(qs), "action": a, "path_length": self.path_length.copy()}
         obs = self._obs()
         if done.any() and autoreset:
+            g = self.goal_index[done]     # an exponential average over each goal's episodes
+            np.add.at(self.success_rate, g,
+                      0.2 * ((distance[done] < SUCCESS_RADIUS) - self.success_rate[g]))
             info["final_obs"] = np.where(done[:, None], obs, np.nan)
-            self._start(done, self.rng.integers(len(self.goals), size=int(done.sum())))
+            self._start(done, self._draw(int(done.sum())))
             obs = self._obs()
         return obs, reward, done, np.zeros(self.num_envs, bool), info
 
@@ -381,23 +395,30 @@ class TaskEnv:
 def evaluate(policy, task, goals, cesn=None, k=None, env_kw=None):
     """Run one episode per goal with policy(obs) -> actions (n, 2) (None: zero actions, i.e. the
     CESN alone). Returns a dict of per-episode arrays: final_distance, path_length,
-    collision_steps, return, and the fingertip paths (n, steps + 1, 2)."""
+    collision_steps, return, the fingertip paths (n, steps + 1, 2) and joint paths, and per
+    decision the observations, actions and rewards (n, decisions, ...)."""
     env = TaskEnv(task, goals, num_envs=len(goals), cesn=cesn, k=k, **(env_kw or {}))
     obs, _ = env.reset(goal_indices=np.arange(len(goals)))
     paths, qs, actions = [env.arms.fingertip[None]], [env.arms.q[None]], []
-    total, collisions = np.zeros(len(goals)), np.zeros(len(goals), int)
+    observations, rewards, chosen = [], [], []
+    collisions = np.zeros(len(goals), int)
     for _ in range(env.steps // env.k):
         action = np.zeros((len(goals), 2)) if policy is None else policy(obs)
+        observations.append(obs)
+        chosen.append(np.clip(action, -1.0, 1.0))
         obs, reward, done, _, info = env.step(action, autoreset=False)
-        total += reward
+        rewards.append(reward)
         collisions += info["collision_steps"]
         paths.append(info["tips"])
         qs.append(info["q"])
         actions.append(np.repeat(info["action"][:, None], env.k, axis=1))
+    per_decision = lambda x: np.stack(x, axis=1)    # (n, decisions, ...)
     out = {"final_distance": info["distance"], "path_length": info["path_length"],
-           "collision_steps": collisions, "return": total,
+           "collision_steps": collisions, "return": np.sum(rewards, axis=0),
            "paths": np.concatenate(paths).transpose(1, 0, 2),
-           "q": np.concatenate(qs).transpose(1, 0, 2)}
+           "q": np.concatenate(qs).transpose(1, 0, 2),
+           "obs": per_decision(observations), "actions": per_decision(chosen),
+           "rewards": per_decision(rewards)}
     if cesn is not None:   # the context the CESN got at every step (n, steps, 2)
         out["contexts"] = env.goals + CONTEXT_RANGE * np.concatenate(actions, axis=1)
     return out
@@ -410,7 +431,7 @@ def open_loop(plan):
 
 
 def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, seed=0,
-                    candidates=None, init_std=0.5):
+                    candidates=None, init_std=0.5, env_kw=None):
     """The cross-entropy method per goal over `phases` piecewise-constant DARC actions (context
     offsets in [-1, 1]^2, each held for an equal share of the episode's decisions), scored by
     the final distance (circle: the mean tracking error) plus 1 m per collision step.
@@ -418,8 +439,9 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
     Not a policy: it sees every goal's outcome, so it bounds what a stage-2 policy can get from
     this CESN. All goals x candidates run as one batch. candidates (m, phases, 2), if given, is
     the first population (for every goal); init_std is the first population's spread around
-    the CESN alone. Returns evaluate()'s dict for each goal's best plan, with "plan"
-    (n, phases, 2) and "rollouts" per goal."""
+    the CESN alone. env_kw: DARC's TaskEnv options (delta: the plans are changes of the
+    context). Returns evaluate()'s dict for each goal's best plan, with "plan" (n, phases, 2)
+    and "rollouts" per goal."""
     spec = TASKS[task]
     decisions = spec["steps"] // spec["k"]
     if not (isinstance(phases, int) and phases >= 1 and decisions % phases == 0):
@@ -444,7 +466,7 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
         m = plans.shape[1]
         out = evaluate(open_loop(np.repeat(plans.reshape(n * m, phases, 2), decisions // phases,
                                            axis=1)),
-                       task, np.repeat(goals, m, axis=0), cesn=cesn)
+                       task, np.repeat(goals, m, axis=0), cesn=cesn, env_kw=env_kw)
         miss = (tracking_errors(out["paths"]).mean(1) if task == "circle"
                 else out["final_distance"])
         score = (miss + 1.0 * out["collision_steps"]).reshape(n, m)
@@ -457,7 +479,7 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
         elite = np.take_along_axis(plans, order[:, :max(2, m // 4), None, None], axis=1)
         mean, std = elite.mean(axis=1), elite.std(axis=1) + 0.02    # a floor keeps it searching
     result = evaluate(open_loop(np.repeat(best_plan, decisions // phases, axis=1)), task, goals,
-                      cesn=cesn)
+                      cesn=cesn, env_kw=env_kw)
     return {**result, "plan": best_plan, "rollouts": rollouts}
 
 
@@ -483,15 +505,39 @@ PPO_CONFIGS = {
 }
 
 
+def warm_start(agent, task, goals, cesn, env_kw=None, seed=0, **search_kw):
+    """Behaviour cloning of the search (search_contexts in DARC's own env, on the training
+    goals) into the agent: its policy mean learns the best plans of the goals they solve
+    (within 1 cm, no collision), its value their returns. Returns the episodes spent."""
+    found = search_contexts(task, goals, cesn, seed=seed, env_kw=env_kw, **search_kw)
+    solved = (found["final_distance"] < SUCCESS_RADIUS) & (found["collision_steps"] == 0)
+    if solved.any():
+        agent.imitate(found["obs"][solved], found["actions"][solved], found["rewards"][solved])
+    return len(goals) * (found["rollouts"] + 1)      # + 1: the replay of the best plans
+
+
 def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, log_every=5,
-          callback=None, env_kw=None, **ppo_kw):
+          callback=None, env_kw=None, warm=None, **ppo_kw):
     """Train PPO on the task for `episodes` episodes: DARC if cesn is given, else the torque
-    baseline. env_kw goes to TaskEnv (delta, time). Returns the agent and its history (one
-    entry per PPO update)."""
+    baseline. env_kw goes to TaskEnv (delta, time). warm (DARC only): search_contexts' settings
+    for a warm start (warm_start) whose rollouts count in the episodes. Returns the agent and
+    its history (one entry per PPO update, episodes counted from the start)."""
     env = TaskEnv(task, goals, num_envs=num_envs, cesn=cesn, k=k, seed=seed, **(env_kw or {}))
     config = {**PPO_CONFIGS[env.task["ppo"] if env.k > 1 else "k1"], **ppo_kw}
     agent = ppo.PPO(env.obs_dim, r2d.ACT_DIM, seed=seed, **config)
-    history = agent.learn(env, episodes * (env.steps // env.k), callback=callback,
+    spent = 0
+    if warm is not None:
+        if cesn is None:
+            raise ValueError("a warm start needs a CESN (it searches DARC's contexts)")
+        spent = warm_start(agent, task, goals, cesn, env_kw, seed, **warm)
+        if spent >= episodes:
+            raise ValueError(f"the warm start spent {spent} of the {episodes} episodes")
+
+    def counted(agent, entry):
+        entry["episodes"] += spent
+        return None if callback is None else callback(agent, entry)
+
+    history = agent.learn(env, (episodes - spent) * (env.steps // env.k), callback=counted,
                           log_every=log_every, seed=seed)
     return agent, history
 

@@ -320,6 +320,51 @@ class PPO:
         return {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
 
     # -- training ------------------------------------------------------------------------
+    def imitate(self, obs, actions, rewards, epochs=100, lr=1e-3):
+        """Behaviour cloning as a warm start for learn(): fit the policy mean to demonstrated
+        actions and the value to their discounted returns, by least squares on minibatches.
+
+        obs (E, T, obs_dim), actions (E, T, act_dim), rewards (E, T): E whole episodes of T
+        steps that terminate. The observation and return statistics start from these episodes,
+        and the value learns returns scaled as learn() scales them. Returns the final mean
+        squared errors of the mean action and of the value."""
+        obs, actions, rewards = (np.asarray(a, dtype=float) for a in (obs, actions, rewards))
+        E, T = rewards.shape
+        if obs.shape != (E, T, self.obs_dim) or actions.shape != (E, T, self.act_dim):
+            raise ValueError(f"need obs (E, T, {self.obs_dim}), actions (E, T, {self.act_dim}) "
+                             f"and rewards (E, T); got {obs.shape}, {actions.shape}, "
+                             f"{rewards.shape}")
+        if not all(np.all(np.isfinite(a)) for a in (obs, actions, rewards)):
+            raise ValueError("demonstrations contain NaN or inf")
+        flat_obs = obs.reshape(E * T, self.obs_dim)
+        if self.normalize_obs:
+            self.obs_rms.update(flat_obs)
+        if self.scale_rewards:   # the running discounted return that learn() would have seen
+            discounted = np.zeros(E)
+            for t in range(T):
+                discounted = discounted * self.gamma + rewards[:, t]
+                self.ret_rms.update(discounted)
+            rewards = rewards / np.sqrt(self.ret_rms.var + 1e-8)
+        returns, ret = np.zeros((E, T)), np.zeros(E)
+        for t in range(T - 1, -1, -1):
+            ret = rewards[:, t] + self.gamma * ret
+            returns[:, t] = ret
+        x, a, r = self.normalize(flat_obs), actions.reshape(E * T, -1), returns.ravel()
+        actor_opt, critic_opt = Adam([self.actor.params], lr), Adam([self.critic.params], lr)
+        for _ in range(epochs):
+            order = self.rng.permutation(E * T)
+            for start in range(0, E * T, self.minibatch_size):
+                idx = order[start:start + self.minibatch_size]
+                for net, opt, target in ((self.actor, actor_opt, a), (self.critic, critic_opt,
+                                                                      r[:, None])):
+                    y, cache = net.forward(x[idx])
+                    net.backward(cache, (y - target[idx]) / len(idx))   # d/dy of 0.5 mean err^2
+                    clip_grad_norm([net.grad], self.max_grad_norm)
+                    opt.step([net.grad])
+        mean_err = np.mean((self.actor.forward(x)[0] - a) ** 2)
+        value_err = np.mean((self.critic.forward(x)[0][:, 0] - r) ** 2)
+        return float(mean_err), float(value_err)
+
     def learn(self, env, total_steps, callback=None, log_every=1, seed=None):
         """Train for total_steps environment steps. env: a Gymnasium-style env, a list of them,
         or a vector env (num_envs, batched reset/step, same-step autoreset with

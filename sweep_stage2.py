@@ -8,7 +8,7 @@ import numpy as np
 
 import darc
 
-CONFIGS = {   # name: (model, episodes, TaskEnv options, PPO overrides)
+CONFIGS = {   # name: (model, episodes, TaskEnv options, train options: PPO overrides, warm)
     "base": ("darc", 5000, {}, {}),
     "delta": ("darc", 5000, dict(delta=0.25, time=True), {}),
     "time": ("darc", 5000, dict(time=True), {}),
@@ -38,6 +38,10 @@ CONFIGS = {   # name: (model, episodes, TaskEnv options, PPO overrides)
     "reach_delta1_40k": ("darc", 40000, dict(delta=1.0, time=True), {}),
     "delta_30k": ("darc", 30000, dict(delta=0.25, time=True), {}),
     "circle_15k": ("darc", 15000, {}, {}),
+    "delta_15k_focus0.75": ("darc", 15000, dict(delta=0.25, time=True, focus=0.75), {}),
+    "delta_15k_focus0.9": ("darc", 15000, dict(delta=0.25, time=True, focus=0.9), {}),
+    "ppo_15k_focus0.75": ("ppo", 15000, dict(focus=0.75), {}),
+    "delta_15k_warm": ("darc", 15000, dict(delta=0.25, time=True), dict(warm=dict(phases=4))),
 }
 
 

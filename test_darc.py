@@ -440,6 +440,27 @@ def test_ppo_bad_input_and_nan_stop_training():
         ppo.PPO(4, 2, rollout_steps=64).learn(NaNReward(), total_steps=128, log_every=0)
 
 
+def test_ppo_imitate_fits_demonstrated_actions_and_their_returns():
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-1, 1, (40, 10, 4))
+    obs[:, :, 0], obs[:, :, 1] = rng.uniform(0, 1, (40, 1)), np.linspace(0, 1, 10)
+    actions = 0.8 * np.tanh(obs @ rng.standard_normal((4, 2)))
+    rewards = obs[:, :, 0].copy()     # the same each step: returns are a function of obs[:2]
+    agent = ppo.PPO(4, 2, seed=0, gamma=0.9)
+    before = np.mean((agent.act(obs.reshape(-1, 4)) - actions.reshape(-1, 2)) ** 2)
+    mean_err, value_err = agent.imitate(obs, actions, rewards, epochs=200)
+    after = np.mean((agent.act(obs.reshape(-1, 4)) - actions.reshape(-1, 2)) ** 2)
+    assert after == pytest.approx(mean_err) and after < 0.01 * before, (before, after)
+    scale = np.sqrt(agent.ret_rms.var + 1e-8)    # the value learns returns as learn() scales them
+    returns = sum(0.9 ** j * np.pad(rewards[:, j:], ((0, 0), (0, j))) for j in range(10)) / scale
+    assert np.mean((agent.value(obs.reshape(-1, 4)) - returns.ravel()) ** 2) < 0.01 * returns.var()
+    assert value_err < 0.01 * returns.var()
+    with pytest.raises(ValueError, match="need obs"):
+        agent.imitate(obs[:, :, :3], actions, rewards)
+    with pytest.raises(ValueError, match="NaN"):
+        agent.imitate(obs, actions, np.full((40, 10), np.nan))
+
+
 def test_ppo_numpy_works_copied_alone():
     _import_alone("ppo_numpy")
 
