@@ -383,9 +383,13 @@ class TaskEnv:
                 "q": np.array(qs), "action": a, "path_length": self.path_length.copy()}
         obs = self._obs()
         if done.any() and autoreset:
-            g = self.goal_index[done]     # an exponential average over each goal's episodes
-            np.add.at(self.success_rate, g,
-                      0.2 * ((distance[done] < SUCCESS_RADIUS) - self.success_rate[g]))
+            # An exponential average over each goal's episodes, rate 0.2 per episode; a goal
+            # can end several at once (m of them, s successful): rate <- 0.8^m rate + ... s / m.
+            n = len(self.goals)
+            ended = np.bincount(self.goal_index[done], minlength=n)
+            hits = np.bincount(self.goal_index[done], distance[done] < SUCCESS_RADIUS, n)
+            keep = 0.8 ** ended
+            self.success_rate = keep * self.success_rate + (1 - keep) * hits / np.maximum(ended, 1)
             info["final_obs"] = np.where(done[:, None], obs, np.nan)
             self._start(done, self._draw(int(done.sum())))
             obs = self._obs()

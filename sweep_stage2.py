@@ -42,6 +42,11 @@ CONFIGS = {   # name: (model, episodes, TaskEnv options, train options: PPO over
     "delta_15k_focus0.9": ("darc", 15000, dict(delta=0.25, time=True, focus=0.9), {}),
     "ppo_15k_focus0.75": ("ppo", 15000, dict(focus=0.75), {}),
     "delta_15k_warm": ("darc", 15000, dict(delta=0.25, time=True), dict(warm=dict(phases=4))),
+    "circle_time": ("darc", 2000, dict(time=True), {}),
+    "circle_lambda1": ("darc", 2000, {}, dict(gae_lambda=1.0)),
+    "circle_time_mc": ("darc", 2000, dict(time=True), dict(gamma=1.0, gae_lambda=1.0)),
+    "reach_delta1_focus0.75": ("darc", 20000, dict(delta=1.0, time=True, focus=0.75), {}),
+    "reach_delta1_focus0.9": ("darc", 20000, dict(delta=1.0, time=True, focus=0.9), {}),
 }
 
 
@@ -60,12 +65,16 @@ def job(task, name, seed, cesn, sets):
     return out
 
 
+def run_job(args):
+    return job(*args)
+
+
 if __name__ == "__main__":
     task, log, names, seeds = sys.argv[1], sys.argv[2], sys.argv[3:], range(4)
     cesn, sets = darc.fit_task_cesn(task), darc.target_sets(task)
     with darc.worker_pool(2) as pool:
         jobs = [(task, name, s, cesn, sets) for name in names for s in seeds]
-        for out in pool.starmap(job, jobs, chunksize=1):
+        for out in pool.imap_unordered(run_job, jobs):      # logged as each run ends
             with open(log, "a") as f:
                 f.write(json.dumps(out) + "\n")
     rows = [json.loads(line) for line in open(log)]

@@ -705,6 +705,47 @@ def test_delta_actions_integrate_the_context_and_extend_the_observation():
         darc.TaskEnv("reach", goals, delta=0.25)            # the torque baseline has no context
 
 
+def test_focus_draws_unsolved_goals_more_and_tracks_success():
+    goals = darc.target_sets("reach")["test"][:4]
+    env = darc.TaskEnv("reach", goals, num_envs=8, focus=0.9, seed=0)
+    env.success_rate[:] = [1.0, 1.0, 1.0, 0.0]
+    share = np.mean(env._draw(20000) == 3)
+    assert share == pytest.approx(1.0 / 1.3, abs=0.01)       # weights 0.1, 0.1, 0.1, 1
+    env.reset(goal_indices=np.array([0, 0, 1, 1, 2, 2, 3, 3]))
+    env.success_rate[:] = 1.0
+    for _ in range(env.steps // env.k):                       # no torque: no goal is reached
+        env.step(np.zeros((8, 2)))
+    # each goal ended two episodes at once: two steps of the average toward 0 from 1
+    assert np.allclose(env.success_rate, 0.8 ** 2)
+    assert np.array_equal(darc.TaskEnv("reach", goals, seed=5)._draw(50),
+                          np.random.default_rng(5).integers(4, size=50))   # focus 0: uniform
+    for bad in (-0.1, 1.0):
+        with pytest.raises(ValueError, match="focus"):
+            darc.TaskEnv("reach", goals, focus=bad)
+
+
+def test_warm_start_clones_the_search_and_counts_its_episodes():
+    cesn = darc.fit_task_cesn("reach", n_reservoir=60)
+    goals = darc.target_sets("reach")["test"][:8]
+    search = dict(phases=2, population=4, iterations=2)
+    env_kw = dict(delta=1.0, time=True)
+    found = darc.search_contexts("reach", goals, cesn, seed=0, env_kw=env_kw, **search)
+    agent = ppo.PPO(15, 2, seed=0, **darc.PPO_CONFIGS["short"])
+    spent = darc.warm_start(agent, "reach", goals, cesn, env_kw, seed=0, **search)
+    assert spent == 8 * (8 + 1)
+    solved = found["final_distance"] < darc.SUCCESS_RADIUS
+    assert solved.any()
+    err = agent.act(found["obs"][solved].reshape(-1, 15)) - found["actions"][solved].reshape(-1, 2)
+    assert np.mean(err ** 2) < 0.1 * np.mean(found["actions"][solved] ** 2)
+    _, history = darc.train("reach", goals, 300, cesn=cesn, log_every=0, env_kw=env_kw,
+                            warm=search)
+    assert history[0]["episodes"] > spent and history[-1]["episodes"] <= 300
+    with pytest.raises(ValueError, match="spent"):
+        darc.train("reach", goals, spent, cesn=cesn, env_kw=env_kw, warm=search)
+    with pytest.raises(ValueError, match="CESN"):
+        darc.train("reach", goals, 300, warm=search)
+
+
 def test_load_trained_reproduces_the_committed_reaching_success(tmp_path):
     # Evaluated as in the run: a fresh process whose BLAS has one thread, like each worker.
     code = ("import json, numpy as np, darc; t = darc.load_trained('reach'); "
