@@ -42,6 +42,7 @@ CONFIGS = {   # name: (model, episodes, TaskEnv options, train options: PPO over
     "delta_15k_focus0.9": ("darc", 15000, dict(delta=0.25, time=True, focus=0.9), {}),
     "ppo_15k_focus0.75": ("ppo", 15000, dict(focus=0.75), {}),
     "ppo_15k_focus0.9": ("ppo", 15000, dict(focus=0.9), {}),
+    "reach_ppo": ("ppo", 20000, {}, {}),
     "reach_ppo_focus0.75": ("ppo", 20000, dict(focus=0.75), {}),
     "delta_15k_focus0.75_lambda1": ("darc", 15000, dict(delta=0.25, time=True, focus=0.75),
                                     dict(gae_lambda=1.0)),
