@@ -640,14 +640,17 @@ PAPER = {   # the paper's results, to print beside ours
                "ppo_k1": "-"},
 }
 # Training seeds and episodes per training run, (full, --quick), the same for DARC and both PPO
-# baselines; DARC's TaskEnv options (README: the levers, 4 seeds each): the action as a change
-# of the context, with the context so far and the time left in the observation, reached 155/256
-# obstacle targets against 126/256 at 5,000 episodes, 181/256 at 15,000; on reaching (4 seeds,
-# 20,000) 223/256 against 217/256 and 210/256 held-out against 188/256; on the circle it was
-# worse (11.9 mm against 8.5 mm), and three times the episodes gave 7.8 mm.
+# baselines; the TaskEnv options of DARC and of the PPO baselines (README: the levers, 4 seeds
+# each). DARC: the action as a change of the context, with the context so far and the time left
+# in the observation, reached 155/256 obstacle targets against 126/256 at 5,000 episodes,
+# 181/256 at 15,000; on reaching (20,000) 223/256 against 217/256, held-out 210/256 against
+# 188/256. Drawing the goals not yet solved more often (focus 0.75) then gave 203/256 (held-out
+# 171/256) and 233/256 (228/256). On the circle (one goal) neither helped: 6,000 episodes did.
 PROTOCOL = {
-    "reach": dict(seeds=(2, 1), episodes=(20000, 300), darc_env=dict(delta=1.0, time=True)),
-    "obstacle": dict(seeds=(4, 1), episodes=(15000, 150), darc_env=dict(delta=0.25, time=True)),
+    "reach": dict(seeds=(2, 1), episodes=(20000, 300),
+                  darc_env=dict(delta=1.0, time=True, focus=0.75), ppo_env=dict(focus=0.75)),
+    "obstacle": dict(seeds=(4, 1), episodes=(15000, 150),
+                     darc_env=dict(delta=0.25, time=True, focus=0.75), ppo_env=dict(focus=0.75)),
     "circle": dict(seeds=(3, 1), episodes=(6000, 40)),
 }
 MODELS = ("pd", "cesn", "search", "darc", "ppo", "ppo_k1")
@@ -701,7 +704,7 @@ def run_model(task, model, seed, episodes, cesn, sets, quick=False, save_dir=Non
         held = search_contexts(task, sets["heldout"], cesn, seed=seed, **config)
     else:
         net, k = (cesn if model == "darc" else None), (1 if model == "ppo_k1" else None)
-        env_kw = PROTOCOL[task].get("darc_env", {}) if model == "darc" else {}
+        env_kw = PROTOCOL[task].get("darc_env" if model == "darc" else "ppo_env", {})
         every = max(1, episodes // CURVE_POINTS)
 
         def progress(agent, entry):
@@ -740,6 +743,7 @@ def save_trained(task, cesn, seeds, episodes, directory):
     cesn.save(os.path.join(directory, f"{task}_cesn.npz"))
     manifest = {"format": TRAINED_FORMAT, "task": task, "episodes": episodes,
                 "cesn": f"{task}_cesn.npz", "darc_env": PROTOCOL[task].get("darc_env", {}),
+                "ppo_env": PROTOCOL[task].get("ppo_env", {}),
                 "files": {m: [model_file(task, m, s) for s in range(seeds)] for m in TRAINED}}
     with open(os.path.join(directory, f"{task}.json"), "w") as f:
         json.dump(manifest, f, indent=1)
@@ -1036,7 +1040,8 @@ def run_task(task, quick=False, seeds=None, episodes=None, out="results", worker
         fig.savefig(os.path.join(out, f"{task}_{name}.png"), dpi=110)
     print(f"\n## {task} ({seeds} seeds x {episodes} episodes; {time.perf_counter() - t0:.0f} s)"
           f"\n\n{markdown_table(task, summary)}\n", flush=True)
-    return {**summary, "stage1": stage1, "seconds": time.perf_counter() - t0}, runs
+    options = {f"{m}_env": PROTOCOL[task].get(f"{m}_env", {}) for m in ("darc", "ppo")}
+    return {**summary, "stage1": stage1, **options, "seconds": time.perf_counter() - t0}, runs
 
 
 def main(argv=None):
