@@ -523,9 +523,9 @@ def warm_start(agent, task, goals, cesn, env_kw=None, seed=0, **search_kw):
 def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, log_every=5,
           callback=None, env_kw=None, warm=None, **ppo_kw):
     """Train PPO on the task for `episodes` episodes: DARC if cesn is given, else the torque
-    baseline. env_kw goes to TaskEnv (delta, time). warm (DARC only): search_contexts' settings
-    for a warm start (warm_start) whose rollouts count in the episodes. Returns the agent and
-    its history (one entry per PPO update, episodes counted from the start)."""
+    baseline. env_kw goes to TaskEnv (delta, time, focus). warm (DARC only): search_contexts'
+    settings for a warm start (warm_start), whose rollouts count in the episodes. Returns the
+    agent and its history (one entry per PPO update, episodes counted from the start)."""
     env = TaskEnv(task, goals, num_envs=num_envs, cesn=cesn, k=k, seed=seed, **(env_kw or {}))
     config = {**PPO_CONFIGS[env.task["ppo"] if env.k > 1 else "k1"], **ppo_kw}
     agent = ppo.PPO(env.obs_dim, r2d.ACT_DIM, seed=seed, **config)
@@ -659,7 +659,8 @@ MODELS = ("pd", "cesn", "search", "darc", "ppo", "ppo_k1")
 SEARCH = {"reach": dict(phases=2), "obstacle": dict(phases=4)}
 SEARCH_QUICK = dict(population=4, iterations=2)
 CURVE_POINTS = 10     # test-set evaluations during each training run
-ANIMATION = {"reach": dict(episodes=(0, 1, 2), stride=2), "obstacle": dict(episodes=(0, 1, 2), stride=4),
+ANIMATION = {"reach": dict(episodes=(0, 1, 2), stride=2),
+             "obstacle": dict(episodes=(0, 1, 2), stride=4),
              "circle": dict(episodes=(0,), stride=6)}   # test goals shown, steps per frame
 
 
@@ -796,7 +797,8 @@ def summarize(task, runs):
             entry["tracking_error_mean"], entry["tracking_error_sem"] = mean_sem(per_run)
         if mine[0]["heldout"] is not None:
             held = cat("final_distance", "heldout")
-            entry["heldout_success"], entry["heldout_n"] = int(np.sum(held < SUCCESS_RADIUS)), len(held)
+            entry["heldout_success"] = int(np.sum(held < SUCCESS_RADIUS))
+            entry["heldout_n"] = len(held)
         if model == "search":
             entry["rollouts_per_target"] = mine[0]["test"]["rollouts"]
         if mine[0]["curve"]:   # the seeds' curves share their episode counts
@@ -894,7 +896,8 @@ def plot_trajectories(task, runs, sets, n=10):
 def plot_bars(task, summary):
     """Means with SEM bars (paper Fig. 5 / 7b)."""
     keys = ([("tracking_error", "tracking error (mm)", 1000)] if task == "circle" else
-            [("final_distance", "final distance (mm)", 1000), ("path_length", "path length (m)", 1)])
+            [("final_distance", "final distance (mm)", 1000),
+             ("path_length", "path length (m)", 1)])
     fig, axes = _figure(len(keys), (4.0, 3.2))
     models = list(summary)
     for ax, (key, label, scale) in zip(axes, keys):
@@ -1036,7 +1039,8 @@ def run_task(task, quick=False, seeds=None, episodes=None, out="results", worker
     for name, fig in (("contexts", plot_contexts(task, seed0["darc"], sets["test"])),
                       ("targets", plot_targets(task, sets)),
                       ("trajectories", plot_trajectories(task, runs, sets)),
-                      ("bars", plot_bars(task, summary)), ("learning", plot_learning(task, summary))):
+                      ("bars", plot_bars(task, summary)),
+                      ("learning", plot_learning(task, summary))):
         fig.savefig(os.path.join(out, f"{task}_{name}.png"), dpi=110)
     print(f"\n## {task} ({seeds} seeds x {episodes} episodes; {time.perf_counter() - t0:.0f} s)"
           f"\n\n{markdown_table(task, summary)}\n", flush=True)

@@ -176,7 +176,7 @@ class ListVecEnv:
 
 
 def as_vector_env(env):
-    """A vector env (has num_envs) as it is; a list of envs or a single env wrapped in ListVecEnv."""
+    """A vector env (has num_envs) as it is; a list of envs or one env wrapped in ListVecEnv."""
     if hasattr(env, "num_envs"):
         return env
     return ListVecEnv(env if isinstance(env, (list, tuple)) else [env])
@@ -419,7 +419,7 @@ class PPO:
                 buf["rew"][t], buf["end"][t] = rew, end
             if not (np.all(np.isfinite(buf["obs"])) and np.all(np.isfinite(obs))):
                 raise ValueError("the environment returned an observation with NaN or inf")
-            # The log std is fixed during a rollout: the log-probabilities of all its actions at once.
+            # The log std is fixed during a rollout: all its actions' log-probabilities at once.
             logp_const = -np.sum(self.log_std) - 0.5 * self.act_dim * LOG_2PI
             logp = -0.5 * np.sum(buf["eps"] ** 2, axis=2) + logp_const
             # Within an episode the next state's value is the next step's; at its end, end_val.

@@ -1,5 +1,7 @@
 """Stage-2 levers, measured: train DARC (or PPO) per config and seed, two at a time, and append
-test / held-out successes to a JSON-lines log. python sweep_stage2.py TASK LOG CONFIG [CONFIG ...]"""
+test / held-out successes to a JSON-lines log.
+
+    python sweep_stage2.py TASK LOG CONFIG [CONFIG ...]"""
 import json
 import sys
 import time
