@@ -10,7 +10,8 @@ import numpy as np
 
 import darc
 
-CONFIGS = {   # name: (model, episodes, TaskEnv options, train options: PPO overrides, warm)
+CONFIGS = {   # name: (model, episodes, TaskEnv options, train options: PPO overrides, warm,
+              # extra: that many more training targets)
     "base": ("darc", 5000, {}, {}),
     "delta": ("darc", 5000, dict(delta=0.25, time=True), {}),
     "time": ("darc", 5000, dict(time=True), {}),
@@ -51,6 +52,8 @@ CONFIGS = {   # name: (model, episodes, TaskEnv options, train options: PPO over
     "delta_15k_focus0.75_h128": ("darc", 15000, dict(delta=0.25, time=True, focus=0.75),
                                  dict(hidden=(128, 128))),
     "delta_30k_focus0.75": ("darc", 30000, dict(delta=0.25, time=True, focus=0.75), {}),
+    "delta_15k_focus0.75_extra192": ("darc", 15000, dict(delta=0.25, time=True, focus=0.75),
+                                     dict(extra=192)),
     "delta_15k_warm": ("darc", 15000, dict(delta=0.25, time=True), dict(warm=dict(phases=4))),
     "circle_time": ("darc", 2000, dict(time=True), {}),
     "circle_lambda1": ("darc", 2000, {}, dict(gae_lambda=1.0)),
@@ -63,8 +66,17 @@ CONFIGS = {   # name: (model, episodes, TaskEnv options, train options: PPO over
 def job(task, name, seed, cesn, sets):
     model, episodes, env_kw, ppo_kw = CONFIGS[name]
     net = cesn if model == "darc" else None
+    ppo_kw = dict(ppo_kw)
+    goals, extra = sets["test"], ppo_kw.pop("extra", 0)
+    if extra:   # more training targets, drawn like the test and held-out ones (seed 2) but
+        # none within 1 cm (the success radius) of a held-out target, so that those stay unseen
+        obstacle = darc.TASKS[task]["obstacle"]
+        degrees = (-45.0, 150.0) if obstacle is None else (-30.0, 75.0)
+        more = darc.extrapolated_targets(4 * extra, 2, obstacle, degrees=degrees)
+        gap = np.linalg.norm(more[:, None] - sets["heldout"][None], axis=-1).min(axis=1)
+        goals = np.vstack([goals, more[gap > 0.01][:extra]])
     t0 = time.perf_counter()
-    agent, _ = darc.train(task, sets["test"], episodes, cesn=net, seed=seed, log_every=0,
+    agent, _ = darc.train(task, goals, episodes, cesn=net, seed=seed, log_every=0,
                           env_kw=env_kw, **ppo_kw)
     out = {"task": task, "config": name, "seed": seed, "episodes": episodes,
            "seconds": round(time.perf_counter() - t0, 1)}
