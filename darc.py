@@ -387,9 +387,10 @@ class TaskEnv:
             # can end several at once (m of them, s successful): rate <- 0.8^m rate + ... s / m.
             n = len(self.goals)
             ended = np.bincount(self.goal_index[done], minlength=n)
-            hits = np.bincount(self.goal_index[done], distance[done] < SUCCESS_RADIUS, n)
+            solved = np.bincount(self.goal_index[done], distance[done] < SUCCESS_RADIUS, n)
             keep = 0.8 ** ended
-            self.success_rate = keep * self.success_rate + (1 - keep) * hits / np.maximum(ended, 1)
+            self.success_rate = (keep * self.success_rate
+                                 + (1 - keep) * solved / np.maximum(ended, 1))
             info["final_obs"] = np.where(done[:, None], obs, np.nan)
             self._start(done, self._draw(int(done.sum())))
             obs = self._obs()
@@ -597,6 +598,10 @@ def circle_goals(steps=300):
     return (CIRCLE_CENTER + CIRCLE_RADIUS * np.stack([np.cos(theta), np.sin(theta)], -1))[None]
 
 
+# The angles of the extrapolated targets; with the obstacle, the sector the obstacle shadows.
+EXTRAPOLATED_DEGREES = {"reach": (-45.0, 150.0), "obstacle": (-30.0, 75.0)}
+
+
 def target_sets(task):
     """Dict of goal sets: train (the CESN's demonstrations), interp, test (the RL module trains
     and is tested on it, as in the paper) and heldout (never trained on)."""
@@ -611,8 +616,7 @@ def target_sets(task):
         far = far[clears(far, obstacle, 0.01)]
         train = np.vstack([train, far[np.linspace(0, len(far) - 1, 80 - len(train)).astype(int)]])
         interp = interp[clears(interp, obstacle, 0.01)]
-    # With the obstacle, the extrapolated targets lie in the sector the obstacle shadows.
-    degrees = (-45.0, 150.0) if obstacle is None else (-30.0, 75.0)
+    degrees = EXTRAPOLATED_DEGREES[task]
     return {"train": train, "interp": interp,
             "test": extrapolated_targets(64, 0, obstacle, degrees=degrees),
             "heldout": extrapolated_targets(64, 1, obstacle, degrees=degrees)}
@@ -664,6 +668,11 @@ ANIMATION = {"reach": dict(episodes=(0, 1, 2), stride=2),
              "circle": dict(episodes=(0,), stride=6)}   # test goals shown, steps per frame
 
 
+def env_options(task, model):
+    """The TaskEnv options PROTOCOL gives a model: DARC's, or the PPO baselines'."""
+    return PROTOCOL[task].get("darc_env" if model == "darc" else "ppo_env", {})
+
+
 def evaluate_pd(task, goals):
     """The PD controller (ground truth) on every goal, in evaluate()'s format."""
     spec = TASKS[task]
@@ -705,7 +714,7 @@ def run_model(task, model, seed, episodes, cesn, sets, quick=False, save_dir=Non
         held = search_contexts(task, sets["heldout"], cesn, seed=seed, **config)
     else:
         net, k = (cesn if model == "darc" else None), (1 if model == "ppo_k1" else None)
-        env_kw = PROTOCOL[task].get("darc_env" if model == "darc" else "ppo_env", {})
+        env_kw = env_options(task, model)
         every = max(1, episodes // CURVE_POINTS)
 
         def progress(agent, entry):
@@ -743,8 +752,8 @@ def save_trained(task, cesn, seeds, episodes, directory):
     """The manifest of a task's trained models in directory/models: what load_trained needs."""
     cesn.save(os.path.join(directory, f"{task}_cesn.npz"))
     manifest = {"format": TRAINED_FORMAT, "task": task, "episodes": episodes,
-                "cesn": f"{task}_cesn.npz", "darc_env": PROTOCOL[task].get("darc_env", {}),
-                "ppo_env": PROTOCOL[task].get("ppo_env", {}),
+                "cesn": f"{task}_cesn.npz", "darc_env": env_options(task, "darc"),
+                "ppo_env": env_options(task, "ppo"),
                 "files": {m: [model_file(task, m, s) for s in range(seeds)] for m in TRAINED}}
     with open(os.path.join(directory, f"{task}.json"), "w") as f:
         json.dump(manifest, f, indent=1)
@@ -1044,8 +1053,8 @@ def run_task(task, quick=False, seeds=None, episodes=None, out="results", worker
         fig.savefig(os.path.join(out, f"{task}_{name}.png"), dpi=110)
     print(f"\n## {task} ({seeds} seeds x {episodes} episodes; {time.perf_counter() - t0:.0f} s)"
           f"\n\n{markdown_table(task, summary)}\n", flush=True)
-    options = {f"{m}_env": PROTOCOL[task].get(f"{m}_env", {}) for m in ("darc", "ppo")}
-    return {**summary, "stage1": stage1, **options, "seconds": time.perf_counter() - t0}, runs
+    return {**summary, "stage1": stage1, "darc_env": env_options(task, "darc"),
+            "ppo_env": env_options(task, "ppo"), "seconds": time.perf_counter() - t0}, runs
 
 
 def main(argv=None):

@@ -345,10 +345,10 @@ class PPO:
                 discounted = discounted * self.gamma + rewards[:, t]
                 self.ret_rms.update(discounted)
             rewards = rewards / np.sqrt(self.ret_rms.var + 1e-8)
-        returns, ret = np.zeros((E, T)), np.zeros(E)
-        for t in range(T - 1, -1, -1):
-            ret = rewards[:, t] + self.gamma * ret
-            returns[:, t] = ret
+        # Discounted returns: GAE with lambda 1 and no values, each episode ending at its end.
+        zeros, end = np.zeros((T, E)), np.zeros((T, E))
+        end[-1] = 1.0
+        returns = compute_gae(rewards.T, zeros, zeros, end, self.gamma, 1.0)[0].T
         x, a, r = self.normalize(flat_obs), actions.reshape(E * T, -1), returns.ravel()
         actor_opt, critic_opt = Adam([self.actor.params], lr), Adam([self.critic.params], lr)
         for _ in range(epochs):

@@ -70,9 +70,8 @@ def job(task, name, seed, cesn, sets):
     goals, extra = sets["test"], ppo_kw.pop("extra", 0)
     if extra:   # more training targets, drawn like the test and held-out ones (seed 2) but
         # none within 1 cm (the success radius) of a held-out target, so that those stay unseen
-        obstacle = darc.TASKS[task]["obstacle"]
-        degrees = (-45.0, 150.0) if obstacle is None else (-30.0, 75.0)
-        more = darc.extrapolated_targets(4 * extra, 2, obstacle, degrees=degrees)
+        more = darc.extrapolated_targets(4 * extra, 2, darc.TASKS[task]["obstacle"],
+                                         degrees=darc.EXTRAPOLATED_DEGREES[task])
         gap = np.linalg.norm(more[:, None] - sets["heldout"][None], axis=-1).min(axis=1)
         goals = np.vstack([goals, more[gap > 0.01][:extra]])
     t0 = time.perf_counter()
