@@ -251,6 +251,7 @@ class Reacher2DVec:
         self.bases = ARM_SPACING * np.stack([np.arange(n) % cols, np.arange(n) // cols], 1)
         self.space = pymunk.Space()   # zero gravity by default
         self.links = [self._add_arm(base) for base in self.bases]     # (upper, fore) per arm
+        self.joints = [()] * n                                      # set by _join
         self._arm_of = {s: i for i, arm in enumerate(self.links) for b in arm for s in b.shapes}
         self.sensors = []
         if obstacle is not None:
@@ -297,14 +298,26 @@ class Reacher2DVec:
             shape.filter, shape.collision_type = no_self_collision, LINK
             self.space.add(body, shape)
             links.append(body)
-        upper, fore = links
-        for joint in (pymunk.PivotJoint(self.space.static_body, upper, tuple(base), (0, 0)),
-                      pymunk.PivotJoint(upper, fore, (L1, 0), (0, 0))):
-            # Correct all of a joint's positional error within each substep. pymunk's default
-            # lets ~0.6 % through per substep, and the links drift apart by centimetres.
-            joint.error_bias = 0.0
-            self.space.add(joint)
-        return upper, fore
+        return tuple(links)
+
+    def _join(self, mask):
+        """Give the arms of mask new pivot joints. pymunk warm-starts each joint with the
+        impulse it accumulated in the last step, so a reset arm needs new ones to match a fresh
+        env bit for bit; and since removing a joint reorders pymunk's list of them (which sets
+        the solver's order within an arm), every joint is removed and added back in arm order."""
+        for i in np.flatnonzero(mask):
+            upper, fore = self.links[i]
+            joints = (pymunk.PivotJoint(self.space.static_body, upper, tuple(self.bases[i]),
+                                        (0, 0)),
+                      pymunk.PivotJoint(upper, fore, (L1, 0), (0, 0)))
+            for joint in joints:
+                # Correct all of a joint's positional error within each substep. pymunk's
+                # default lets ~0.6 % through per substep, and the links drift apart by cm.
+                joint.error_bias = 0.0
+            self.joints[i] = joints
+        if self.space.constraints:
+            self.space.remove(*self.space.constraints)
+        self.space.add(*(joint for pair in self.joints for joint in pair))
 
     def _contact(self, arbiter, change):
         """Count a link starting (+1) or stopping (-1) to touch its own arm's sensor."""
@@ -360,6 +373,7 @@ class Reacher2DVec:
         origin = np.stack([np.zeros((n, 2)), elbow], 1) + self.bases[:, None]
         half = np.array([L1, L2])[:, None] / 2                       # origin -> COG
         v = np.stack([np.zeros((n, 2)), elbow_v], 1) + omega[..., None] * (half * normal)
+        self._join(mask)
         for i in np.flatnonzero(mask):
             for body, a, p, w, vel in zip(self.links[i], angle[i], origin[i], omega[i], v[i]):
                 body.angle, body.position = float(a), tuple(p)    # the angle first: position

@@ -216,6 +216,30 @@ def test_vector_env_matches_single_arms_step_for_step():
     assert np.allclose(reward, -info["distance"]) and np.allclose(obs[:, 10:], vec.fingertip)
 
 
+def test_reset_with_a_seed_replays_a_fresh_env_bit_for_bit():
+    # pymunk warm-starts its joints with last step's impulses: a reset must not carry them over.
+    rng = np.random.default_rng(3)
+    actions = rng.uniform(-1, 1, (60, 3, 2))
+    vec, one = r2d.Reacher2DVec(3, obstacle=OBSTACLE), r2d.Reacher2D(obstacle=OBSTACLE)
+
+    def episode():   # arm 1 is reset alone at step 20 (a partial reset)
+        vec.reset(seed=0)
+        one.reset(seed=0)
+        out = []
+        for t, a in enumerate(actions):
+            if t == 20:
+                vec.reset(options={"target": (0.1, 0.1), "reset_mask": np.array([0, 1, 0], bool)})
+            out.append(np.hstack([vec.step(a)[0].ravel(), one.step(a[0])[0]]))
+        return np.array(out)
+
+    first, second = episode(), episode()
+    assert np.array_equal(first, second)
+    fresh = r2d.Reacher2DVec(3, obstacle=OBSTACLE)
+    fresh.reset(options={"target": (0.1, 0.1)})
+    after = np.array([fresh.step(a)[0][1] for a in actions[20:]])
+    assert np.array_equal(first[20:, 12:24], after)
+
+
 def test_vector_env_partial_reset_keeps_the_other_arms():
     vec = r2d.Reacher2DVec(4, seed=0)
     vec.reset(seed=0)
