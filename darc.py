@@ -43,9 +43,17 @@ class CESN:
             raise ValueError(f"leak must be in (0, 1], got {leak}")
         if n_reservoir < 1 or n_context < 0 or n_feedback < 0 or n_output < 1:
             raise ValueError("need n_reservoir >= 1, n_output >= 1 and non-negative input sizes")
+        self.config = dict(n_context=n_context, n_feedback=n_feedback, n_output=n_output,
+                           n_input=n_input, n_reservoir=n_reservoir,
+                           spectral_radius=spectral_radius, leak=leak,
+                           context_scale=context_scale, feedback_scale=feedback_scale,
+                           input_scale=input_scale, bias_scale=bias_scale, ridge=ridge, seed=seed)
         rng = np.random.default_rng(seed)
         W = rng.uniform(-1, 1, (n_reservoir, n_reservoir))
-        self.W_x = W * (spectral_radius / np.max(np.abs(np.linalg.eigvals(W))))
+        # The eigenvalue solver's last digits depend on the BLAS's thread count: rounded, the
+        # radius (and so W_x) is the same for a seed whatever the machine runs with.
+        radius = float(f"{np.max(np.abs(np.linalg.eigvals(W))):.10g}")
+        self.W_x = W * (spectral_radius / radius)
         self.W_c = rng.uniform(-context_scale, context_scale, (n_reservoir, n_context))
         self.W_f = rng.uniform(-feedback_scale, feedback_scale, (n_reservoir, n_feedback))
         self.W_u = rng.uniform(-input_scale, input_scale, (n_reservoir, n_input))
@@ -181,35 +189,33 @@ class CESN:
         return self
 
     # -- saving --------------------------------------------------------------------------
-    _ARRAYS = ("W_x", "W_c", "W_f", "W_u", "W_b", "W_out", "c_center", "c_half",
-               "f_center", "f_half")
+    # The fixed weights follow from the configuration and its seed; what fit() computed is
+    # stored (its last digits depend on the BLAS's thread count, so it is not refitted).
+    _FITTED = ("W_out", "c_center", "c_half", "f_center", "f_half")
 
     def save(self, path):
         if self.W_out is None:
             raise ValueError("fit() the CESN before saving it")
-        np.savez(path, format=np.array("darc.CESN/1"), alpha=self.alpha, ridge=self.ridge,
-                 **{name: getattr(self, name) for name in self._ARRAYS})
+        np.savez(path, format=np.array("darc.CESN/2"), config=np.array(json.dumps(self.config)),
+                 **{name: getattr(self, name) for name in self._FITTED})
 
     @classmethod
     def load(cls, path):
         try:
             data = np.load(path, allow_pickle=False)
-            if str(data["format"]) != "darc.CESN/1":
+            if str(data["format"]) != "darc.CESN/2":
                 raise KeyError("format")
-            arrays = {name: data[name] for name in cls._ARRAYS}
-        except (KeyError, ValueError, OSError) as e:
+            cesn = cls(**json.loads(str(data["config"])))
+            fitted = {name: data[name] for name in cls._FITTED}
+        except (KeyError, ValueError, TypeError, OSError) as e:
             raise ValueError(f"{path} is not a file written by CESN.save ({e})") from None
-        n = arrays["W_x"].shape[0]
-        expected = {"W_x": (n, n), "W_c": (n,), "W_f": (n,), "W_u": (n,), "W_b": (n,),
-                    "W_out": (arrays["W_out"].shape[0], n + 1)}
-        for name, shape in expected.items():
-            if arrays[name].shape[:len(shape)] != shape:
-                raise ValueError(f"{path}: {name} has shape {arrays[name].shape}, which does "
-                                 f"not fit a reservoir of {n} units")
-        cesn = cls(arrays["W_c"].shape[1], arrays["W_f"].shape[1], arrays["W_out"].shape[0],
-                   arrays["W_u"].shape[1], n_reservoir=n, leak=float(data["alpha"]),
-                   ridge=float(data["ridge"]))
-        for name, value in arrays.items():
+        shapes = {"W_out": (cesn.n_output, cesn.n_reservoir + 1), "c_center": (cesn.n_context,),
+                  "c_half": (cesn.n_context,), "f_center": (cesn.n_feedback,),
+                  "f_half": (cesn.n_feedback,)}
+        for name, value in fitted.items():
+            if value.shape != shapes[name]:
+                raise ValueError(f"{path}: {name} has shape {value.shape}, expected "
+                                 f"{shapes[name]} for {cesn.config}")
             setattr(cesn, name, value)
         return cesn
 
@@ -244,18 +250,25 @@ class CESN:
 # Tasks (paper Sections 4-5, rewards of Eq. 5 and Table 3)
 # ---------------------------------------------------------------------------------------
 OBSTACLE = r2d.Obstacle((0.15, 0.05), 0.02)
-# Per task: steps per episode, decision period k, reward constants of Table 3 and the PPO
-# setting (PPO_CONFIGS).
+# Per task: steps per episode, decision period k and the reward constants of Table 3.
 TASKS = {
     "reach":    dict(steps=50, k=25, alpha=-1.0, beta=2.0, gamma=100.0, c=100.0, eta=None,
-                     obstacle=None, ppo="short"),
+                     obstacle=None),
     "obstacle": dict(steps=100, k=5, alpha=-0.5, beta=1.0, gamma=100.0, c=100.0, eta=None,
-                     obstacle=OBSTACLE, ppo="long"),
+                     obstacle=OBSTACLE),
     "circle":   dict(steps=300, k=5, alpha=-0.01, beta=0.01, gamma=None, c=10.0, eta=100.0,
-                     obstacle=OBSTACLE, ppo="track"),
+                     obstacle=OBSTACLE),
 }
 STAY_RADIUS, SUCCESS_RADIUS, COLLISION_PENALTY = 0.005, 0.01, -10.0
-CONTEXT_RANGE = 0.2   # m: DARC's action a in [-1, 1]^2 sets the context c = target + 0.2 a
+# What DARC's action a in [-1, 1]^2 means (TaskEnv's `action`):
+#   "context": the context itself, c = REACH a: the paper's, on a box that holds every target
+#              the arm can reach (0.21 m either side of the base);
+#   "offset":  c = target + OFFSET_RANGE a, so a = 0 is the CESN alone;
+#   "delta":   a changes the offset, o <- clip(o + delta a, -1, 1) from o = 0, c = target +
+#              OFFSET_RANGE o, with o in the observation.
+ACTIONS = ("context", "offset", "delta")
+REACH = r2d.L1 + r2d.L2      # m
+OFFSET_RANGE = 0.2           # m
 
 
 def running_reward(task, distance, collision):
@@ -274,30 +287,38 @@ def terminal_reward(task, final_distance, path_length, mean_error):
 class TaskEnv:
     """num_envs arms doing one task, as a vector env that ppo_numpy.PPO.learn accepts.
 
-    With a CESN (DARC) the action a in [-1, 1]^2 sets the context c = target(t) + CONTEXT_RANGE a,
-    held for k control steps while the CESN drives the arm with its torque outputs; a = 0 is
-    the CESN alone. Without one (the PPO baseline) the action is the torque, held for k steps.
-    The observation is the paper's state [cos q, sin q, q, qdot, p_target, p_tip] (reacher2d's
-    order) and the reward of one decision is the task's reward summed over its k steps.
-    Episodes end at the task's horizon (terminated: the task is finite-horizon and pays its
-    terminal reward there) and restart at once with a new target (same-step autoreset, the last
-    observation in info["final_obs"]).
+    With a CESN (DARC) the action a in [-1, 1]^2 sets the CESN's context as `action` says
+    (ACTIONS), held for k control steps while the CESN drives the arm with its torque outputs.
+    Without one (the PPO baseline) the action is the torque, held for k steps. The observation
+    is the paper's state [cos q, sin q, q, qdot, p_target, p_tip] (reacher2d's order), plus the
+    offset for "delta" and, with time_left=True, the share of the episode left; the reward of
+    one decision is the task's reward summed over its k steps. Episodes end at the task's
+    horizon (terminated: the task is finite-horizon and pays its terminal reward there) and
+    restart at once with a new target (same-step autoreset, the last observation in
+    info["final_obs"]).
 
-    goals: (n, 2) static targets, or (n, steps, 2) moving ones. Training draws one at random for
-    each episode; evaluate() runs each goal once.
-    delta (DARC only): the action changes the context instead of setting it, offset o <- clip(o +
-    delta a, -1, 1) from o = 0, and o joins the observation; time=True adds the fraction of the
-    episode left to it. focus in [0, 1): training draws goal g with probability proportional to
-    1 - focus s_g, s_g its running success rate (0: uniformly, as in the paper)."""
+    goals: (n, 2) static targets, or (n, steps, 2) moving ones. Training draws one for each
+    episode, uniformly (focus 0, the paper's) or, with focus f in (0, 1), goal g with
+    probability proportional to 1 - f s_g, s_g its running success rate; evaluate() runs each
+    goal once."""
 
-    def __init__(self, task, goals, num_envs=16, cesn=None, k=None, seed=0, delta=None,
-                 time=False, focus=0.0):
-        if delta is not None and (cesn is None or not 0 < delta <= 2):
-            raise ValueError(f"delta must be None or in (0, 2] and needs a CESN, got {delta!r}")
+    def __init__(self, task, goals, num_envs=16, cesn=None, k=None, seed=0, action=None,
+                 delta=None, time_left=False, focus=0.0):
+        if cesn is None and action is not None:
+            raise ValueError(f"action={action!r} needs a CESN: without one the action is the "
+                             "torque")
+        action = "context" if cesn is not None and action is None else action
+        if action is not None and action not in ACTIONS:
+            raise ValueError(f"action must be one of {ACTIONS}, got {action!r}")
+        if (action == "delta") != (delta is not None) or (delta is not None
+                                                           and not 0 < delta <= 2):
+            raise ValueError(f"action='delta' takes a step delta in (0, 2] (and only it does), "
+                             f"got action={action!r}, delta={delta!r}")
         if not 0 <= focus < 1:
             raise ValueError(f"focus must be in [0, 1), got {focus!r}")
-        self.delta, self.time, self.focus = delta, bool(time), float(focus)
-        self.obs_dim = r2d.OBS_DIM + 2 * (delta is not None) + self.time
+        self.action, self.delta = action, delta
+        self.time_left, self.focus = bool(time_left), float(focus)
+        self.obs_dim = r2d.OBS_DIM + 2 * (action == "delta") + self.time_left
         self.task = TASKS[task] if isinstance(task, str) else task
         self.steps, self.k = self.task["steps"], k or self.task["k"]
         if self.steps % self.k:
@@ -315,7 +336,7 @@ class TaskEnv:
         self.goal_index = np.zeros(num_envs, int)
         self.t = np.zeros(num_envs, int)
         self.path_length, self.error_sum = np.zeros(num_envs), np.zeros(num_envs)
-        self.offset = np.zeros((num_envs, 2))    # the context set so far, in CONTEXT_RANGE units
+        self.offset = np.zeros((num_envs, 2))    # "delta": the offset so far
         self.success_rate = np.zeros(len(goals))
 
     def _start(self, mask, goal_indices):
@@ -337,9 +358,13 @@ class TaskEnv:
         q = self.arms.q
         goal = self.goals[self.goal_index, np.minimum(self.t, self.steps - 1)]
         parts = [np.cos(q), np.sin(q), q, self.arms.qdot, goal, self.arms.fingertip]
-        parts += [self.offset] * (self.delta is not None)
-        parts += [(1.0 - self.t / self.steps)[:, None]] * self.time
+        parts += [self.offset] * (self.action == "delta")
+        parts += [(1.0 - self.t / self.steps)[:, None]] * self.time_left
         return np.hstack(parts)
+
+    def context(self, a, goal):
+        """The CESN's context for action a (n, 2) while the target is at goal (n, 2)."""
+        return REACH * a if self.action == "context" else goal + OFFSET_RANGE * a
 
     def reset(self, seed=None, goal_indices=None):
         if seed is not None:
@@ -355,16 +380,18 @@ class TaskEnv:
         a = np.clip(np.asarray(action, float), -1.0, 1.0)
         if a.shape != (self.num_envs, 2) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite with shape ({self.num_envs}, 2)")
-        if self.delta is not None:
+        if self.action == "delta":
             self.offset = a = np.clip(self.offset + self.delta * a, -1.0, 1.0)
-        reward, hits, tips, qs = np.zeros(self.num_envs), np.zeros(self.num_envs, int), [], []
+        reward, hits = np.zeros(self.num_envs), np.zeros(self.num_envs, int)
+        tips, qs, contexts = [], [], []
         for _ in range(self.k):
             goal = self.goals[self.goal_index, self.t]
             if self.cesn is None:
                 u = a
             else:
+                contexts.append(self.context(a, goal))
                 f = np.hstack([self.arms.q, self.arms.qdot]) if self.cesn.n_feedback else None
-                u = np.clip(self.cesn.step(goal + CONTEXT_RANGE * a, f)[:, 2:4], -1.0, 1.0)
+                u = np.clip(self.cesn.step(contexts[-1], f)[:, 2:4], -1.0, 1.0)
             before = self.arms.fingertip
             _, _, _, _, info = self.arms.step(u)
             tip, hit = self.arms.fingertip, info["collision"]
@@ -380,7 +407,8 @@ class TaskEnv:
         reward[done] += terminal_reward(self.task, distance, self.path_length,
                                         self.error_sum / self.steps)[done]
         info = {"distance": distance, "collision_steps": hits, "tips": np.array(tips),
-                "q": np.array(qs), "action": a, "path_length": self.path_length.copy()}
+                "q": np.array(qs), "contexts": np.array(contexts),
+                "path_length": self.path_length.copy()}
         obs = self._obs()
         if done.any() and autoreset:
             # An exponential average over each goal's episodes, rate 0.2 per episode; a goal
@@ -398,13 +426,18 @@ class TaskEnv:
 
 
 def evaluate(policy, task, goals, cesn=None, k=None, env_kw=None):
-    """Run one episode per goal with policy(obs) -> actions (n, 2) (None: zero actions, i.e. the
-    CESN alone). Returns a dict of per-episode arrays: final_distance, path_length,
-    collision_steps, return, the fingertip paths (n, steps + 1, 2) and joint paths, and per
-    decision the observations, actions and rewards (n, decisions, ...)."""
-    env = TaskEnv(task, goals, num_envs=len(goals), cesn=cesn, k=k, **(env_kw or {}))
+    """Run one episode per goal with policy(obs) -> actions (n, 2). policy None: with a CESN
+    the CESN alone (its context is the target at every step, whatever env_kw's action), without
+    one zero torque. Returns a dict of per-episode arrays: final_distance, path_length,
+    collision_steps, return, the fingertip paths (n, steps + 1, 2) and joint paths, per decision
+    the observations, actions and rewards (n, decisions, ...), and with a CESN the context of
+    every step (n, steps, 2)."""
+    env_kw = dict(env_kw or {})
+    if policy is None and cesn is not None:
+        env_kw.update(action="offset", delta=None)
+    env = TaskEnv(task, goals, num_envs=len(goals), cesn=cesn, k=k, **env_kw)
     obs, _ = env.reset(goal_indices=np.arange(len(goals)))
-    paths, qs, actions = [env.arms.fingertip[None]], [env.arms.q[None]], []
+    paths, qs, contexts = [env.arms.fingertip[None]], [env.arms.q[None]], []
     observations, rewards, chosen = [], [], []
     collisions = np.zeros(len(goals), int)
     for _ in range(env.steps // env.k):
@@ -416,7 +449,7 @@ def evaluate(policy, task, goals, cesn=None, k=None, env_kw=None):
         collisions += info["collision_steps"]
         paths.append(info["tips"])
         qs.append(info["q"])
-        actions.append(np.repeat(info["action"][:, None], env.k, axis=1))
+        contexts.append(info["contexts"])
     per_decision = lambda x: np.stack(x, axis=1)    # (n, decisions, ...)
     out = {"final_distance": info["distance"], "path_length": info["path_length"],
            "collision_steps": collisions, "return": np.sum(rewards, axis=0),
@@ -424,8 +457,8 @@ def evaluate(policy, task, goals, cesn=None, k=None, env_kw=None):
            "q": np.concatenate(qs).transpose(1, 0, 2),
            "obs": per_decision(observations), "actions": per_decision(chosen),
            "rewards": per_decision(rewards)}
-    if cesn is not None:   # the context the CESN got at every step (n, steps, 2)
-        out["contexts"] = env.goals + CONTEXT_RANGE * np.concatenate(actions, axis=1)
+    if cesn is not None:
+        out["contexts"] = np.concatenate(contexts).transpose(1, 0, 2)
     return out
 
 
@@ -437,16 +470,16 @@ def open_loop(plan):
 
 def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, seed=0,
                     candidates=None, init_std=0.5, env_kw=None):
-    """The cross-entropy method per goal over `phases` piecewise-constant DARC actions (context
-    offsets in [-1, 1]^2, each held for an equal share of the episode's decisions), scored by
-    the final distance (circle: the mean tracking error) plus 1 m per collision step.
+    """The cross-entropy method per goal over `phases` piecewise-constant DARC actions (each held
+    for an equal share of the episode's decisions), scored by the final distance (circle: the
+    mean tracking error) plus 1 m per collision step.
 
     Not a policy: it sees every goal's outcome, so it bounds what a stage-2 policy can get from
-    this CESN. All goals x candidates run as one batch. candidates (m, phases, 2), if given, is
-    the first population (for every goal); init_std is the first population's spread around
-    the CESN alone. env_kw: DARC's TaskEnv options (delta: the plans are changes of the
-    context). Returns evaluate()'s dict for each goal's best plan, with "plan" (n, phases, 2)
-    and "rollouts" per goal."""
+    this CESN. All goals x candidates run as one batch. The first population spreads init_std
+    around the CESN alone (a = target / REACH for "context", else a = 0), or is candidates
+    (m, phases, 2) for every goal. env_kw: TaskEnv's action options (default "offset").
+    Returns evaluate()'s dict for each goal's best plan, with "plan" (n, phases, 2) and
+    "rollouts" per goal."""
     spec = TASKS[task]
     decisions = spec["steps"] // spec["k"]
     if not (isinstance(phases, int) and phases >= 1 and decisions % phases == 0):
@@ -457,10 +490,16 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
         candidates = np.clip(np.asarray(candidates, float), -1.0, 1.0)
         if candidates.ndim != 3 or candidates.shape[1:] != (phases, 2):
             raise ValueError(f"candidates must have shape (m, {phases}, 2)")
+    env_kw = {"action": "offset", **(env_kw or {})}
     goals = np.asarray(goals, float)
     n, rng = len(goals), np.random.default_rng(seed)
-    mean, std = np.zeros((n, phases, 2)), np.full((n, phases, 2), float(init_std))
-    best_plan, best_score, rollouts = np.zeros((n, phases, 2)), np.full(n, np.inf), 0
+    mean = np.zeros((n, phases, 2))
+    if env_kw["action"] == "context":
+        if goals.ndim != 2:
+            raise ValueError("the search with action='context' needs static goals (n, 2)")
+        mean[:] = goals[:, None] / REACH
+    std = np.full((n, phases, 2), float(init_std))
+    best_plan, best_score, rollouts = mean.copy(), np.full(n, np.inf), 0
     for it in range(iterations):
         if it == 0 and candidates is not None:
             plans = np.repeat(candidates[None], n, axis=0)            # (n, m, phases, 2)
@@ -491,58 +530,15 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
 # ---------------------------------------------------------------------------------------
 # Stage 2: PPO learns the context (DARC) or the torques (the PPO baseline)
 # ---------------------------------------------------------------------------------------
-# PPO settings, shared by DARC and the PPO baseline of a task (same period k, same reward,
-# same episodes). "short": a reaching episode has two decisions, so returns are Monte Carlo
-# (gamma = lambda = 1), updates come often (4 decisions per env, 30 epochs) and a small initial
-# std explores around the CESN alone. "long" (20-60 decisions): discounting, GAE and CleanRL's
-# slower, steadier updates; the faster ones drove the obstacle policy to a no-collision,
-# no-reach optimum within 500 episodes. "track": "long" exploring less, since the CESN alone
-# already tracks the circle to about 1 cm (initial std 0.05 instead of 0.14: 8.4 mm against
-# 15.4 mm after 2000 and 1000 episodes, one seed). "k1": PPO acting every step, CleanRL's defaults.
-_CLEANRL = dict(hidden=(64, 64), rollout_steps=2048, epochs=10, minibatch_size=64,
-                gamma=0.99, gae_lambda=0.95, lr_actor=3e-4, lr_critic=3e-4)
-PPO_CONFIGS = {
-    "short": {**_CLEANRL, "rollout_steps": 256, "epochs": 30, "gamma": 1.0, "gae_lambda": 1.0,
-              "lr_actor": 1e-3, "lr_critic": 1e-3, "init_log_std": -1.5},
-    "long": {**_CLEANRL, "init_log_std": -2.0},
-    "track": {**_CLEANRL, "init_log_std": -3.0},
-    "k1": {**_CLEANRL, "init_log_std": -0.5},
-}
-
-
-def warm_start(agent, task, goals, cesn, env_kw=None, seed=0, **search_kw):
-    """Behaviour cloning of the search (search_contexts in DARC's own env, on the training
-    goals) into the agent: its policy mean learns the best plans of the goals they solve
-    (within 1 cm, no collision), its value their returns. Returns the episodes spent."""
-    found = search_contexts(task, goals, cesn, seed=seed, env_kw=env_kw, **search_kw)
-    solved = (found["final_distance"] < SUCCESS_RADIUS) & (found["collision_steps"] == 0)
-    if solved.any():
-        agent.imitate(found["obs"][solved], found["actions"][solved], found["rewards"][solved])
-    return len(goals) * (found["rollouts"] + 1)      # + 1: the replay of the best plans
-
-
 def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, log_every=5,
-          callback=None, env_kw=None, warm=None, **ppo_kw):
+          callback=None, env_kw=None, **ppo_kw):
     """Train PPO on the task for `episodes` episodes: DARC if cesn is given, else the torque
-    baseline. env_kw goes to TaskEnv (delta, time, focus). warm (DARC only): search_contexts'
-    settings for a warm start (warm_start), whose rollouts count in the episodes. Returns the
-    agent and its history (one entry per PPO update, episodes counted from the start)."""
+    baseline. env_kw goes to TaskEnv (action, delta, time_left, focus), ppo_kw to
+    ppo_numpy.PPO (PPO_CONFIGS holds the protocols' settings). Returns the agent and its
+    history (one entry per PPO update)."""
     env = TaskEnv(task, goals, num_envs=num_envs, cesn=cesn, k=k, seed=seed, **(env_kw or {}))
-    config = {**PPO_CONFIGS[env.task["ppo"] if env.k > 1 else "k1"], **ppo_kw}
-    agent = ppo.PPO(env.obs_dim, r2d.ACT_DIM, seed=seed, **config)
-    spent = 0
-    if warm is not None:
-        if cesn is None:
-            raise ValueError("a warm start needs a CESN (it searches DARC's contexts)")
-        spent = warm_start(agent, task, goals, cesn, env_kw, seed, **warm)
-        if spent >= episodes:
-            raise ValueError(f"the warm start spent {spent} of the {episodes} episodes")
-
-    def counted(agent, entry):
-        entry["episodes"] += spent
-        return None if callback is None else callback(agent, entry)
-
-    history = agent.learn(env, (episodes - spent) * (env.steps // env.k), callback=counted,
+    agent = ppo.PPO(env.obs_dim, r2d.ACT_DIM, seed=seed, **ppo_kw)
+    history = agent.learn(env, episodes * (env.steps // env.k), callback=callback,
                           log_every=log_every, seed=seed)
     return agent, history
 
@@ -558,7 +554,6 @@ CIRCLE_CENTER, CIRCLE_RADIUS = np.array([0.0, 0.11]), 0.07
 # test targets and 57 -> 55 of reaching's (one seed each, 5000 and 20000 episodes).
 CESN_CONFIG = dict(n_reservoir=300, spectral_radius=0.5, leak=1.0, context_scale=0.3,
                    feedback_scale=0.3, ridge=1.0)
-AUGMENT = "relabel"
 
 
 def polar_grid(radii, degrees):
@@ -622,57 +617,128 @@ def target_sets(task):
             "heldout": extrapolated_targets(64, 1, obstacle, degrees=degrees)}
 
 
-def fit_task_cesn(task, augment=AUGMENT, seed=0, **config):
-    """Stage 1: PD demonstrations of the task's training targets -> a fitted CESN with context
-    (the target) and feedback (q, qdot). Circle tracking reuses the obstacle task's CESN."""
+def fit_task_cesn(task, seed=0, feedback=True, augment="relabel", **config):
+    """Stage 1: PD demonstrations of the task's training targets -> a CESN with context (the
+    target) and, with feedback, (q, qdot), fitted with `augment` (CESN.fit). seed sets the
+    reservoir and the augmentation noise. Circle tracking reuses the obstacle task's
+    demonstrations, as the paper reuses its CESN."""
     source = "obstacle" if task == "circle" else task
     demos = r2d.collect_demonstrations(target_sets(source)["train"], TASKS[source]["steps"],
                                        TASKS[source]["obstacle"])
-    cesn = CESN(2, 4, 4, seed=seed, **{**CESN_CONFIG, **config})
+    cesn = CESN(2, 4 if feedback else 0, 4, seed=seed, **{**CESN_CONFIG, **config})
     return cesn.fit(demos, augment=augment, seed=seed)
 
 
 # ---------------------------------------------------------------------------------------
-# Experiments: every model on a task's test goals (paper Section 5)
+# The protocols: the paper's as written, and ours (the project's measured changes)
 # ---------------------------------------------------------------------------------------
-PAPER = {   # the paper's results, to print beside ours
-    "reach": {"pd": "-", "cesn": "2/128", "search": "-", "darc": "77/128", "ppo": "15/128",
-              "ppo_k1": "-"},
-    "obstacle": {"pd": "-", "cesn": "0/256", "search": "-", "darc": "256/256", "ppo": "171/256",
-                 "ppo_k1": "-"},
-    "circle": {"pd": "ground truth", "cesn": "worst", "darc": "close to PD", "ppo": "worse",
-               "ppo_k1": "-"},
+_CLEANRL = dict(hidden=(64, 64), rollout_steps=2048, epochs=10, minibatch_size=64,
+                gamma=0.99, gae_lambda=0.95, lr_actor=3e-4, lr_critic=3e-4)
+PPO_CONFIGS = {
+    # The paper's: actor and critic of four layers (two hidden), a batch of 2,000 transitions
+    # per update used over 100 epochs (here 100 full-batch gradient steps), Adam 1e-3 (actor)
+    # and 1e-4 (critic). Where it is silent: 32 units a layer (64 would triple the run's time),
+    # initial std e^-0.5 (Spinning Up's, a PPO with the paper's separate actor and critic
+    # learning rates and full-batch steps), gamma 0.99, GAE 0.95, clip 0.2, gradient-norm clip
+    # 0.5, annealed learning rates and normalised observations and rewards (CleanRL's), and
+    # float32 networks (PyTorch's default).
+    "paper": dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size=2000,
+                  gamma=0.99, gae_lambda=0.95, lr_actor=1e-3, lr_critic=1e-4,
+                  init_log_std=-0.5, dtype="float32"),
+    # Ours, from CleanRL's settings. "short": a reaching episode has two decisions, so returns
+    # are Monte Carlo (gamma = lambda = 1), updates come often (4 decisions per env, 30 epochs)
+    # and a small initial std explores around the CESN alone. "long" (20-60 decisions):
+    # discounting, GAE and CleanRL's slower, steadier updates. "track": "long" exploring less,
+    # since the CESN alone already tracks the circle to about 1 cm. "k1": PPO acting every
+    # step, CleanRL's defaults.
+    "short": {**_CLEANRL, "rollout_steps": 256, "epochs": 30, "gamma": 1.0, "gae_lambda": 1.0,
+              "lr_actor": 1e-3, "lr_critic": 1e-3, "init_log_std": -1.5},
+    "long": {**_CLEANRL, "init_log_std": -2.0},
+    "track": {**_CLEANRL, "init_log_std": -3.0},
+    "k1": {**_CLEANRL, "init_log_std": -0.5},
 }
-# Training seeds and episodes per training run, (full, --quick), the same for DARC and both PPO
-# baselines; the TaskEnv options of DARC and of the PPO baselines (README: the levers, 4 seeds
-# each). DARC: the action as a change of the context, with the context so far and the time left
-# in the observation, reached 155/256 obstacle targets against 126/256 at 5,000 episodes,
-# 181/256 at 15,000; on reaching (20,000) 223/256 against 217/256, held-out 210/256 against
-# 188/256. Drawing the goals not yet solved more often (focus 0.75) then gave 203/256 (held-out
-# 171/256) and 233/256 (228/256). On the circle (one goal) neither helped: 6,000 episodes did.
-PROTOCOL = {
-    "reach": dict(seeds=(2, 1), episodes=(20000, 300),
-                  darc_env=dict(delta=1.0, time=True, focus=0.75), ppo_env=dict(focus=0.75)),
-    "obstacle": dict(seeds=(4, 1), episodes=(15000, 150),
-                     darc_env=dict(delta=0.25, time=True, focus=0.75), ppo_env=dict(focus=0.75)),
-    "circle": dict(seeds=(3, 1), episodes=(6000, 40)),
+# Per protocol and task: training seeds (each with its own CESN), the CESN's inputs and
+# augmentation, the search bound's phases (None: no search), and per trained model its
+# episodes, TaskEnv options, PPO settings and decision period (k: the task's unless given).
+PROTOCOLS = {
+    "paper": {
+        "num_envs": 50,    # 50 envs x 40 decisions: the paper's 2,000 transitions per update
+        "reach": dict(seeds=2, feedback=False, augment=None, search=dict(phases=2),
+                      darc=dict(episodes=50_000, env=dict(action="context"), ppo="paper"),
+                      ppo=dict(episodes=200_000, env={}, ppo="paper")),
+        "obstacle": dict(seeds=4, feedback=True, augment="paper", search=dict(phases=4),
+                         darc=dict(episodes=50_000, env=dict(action="context"), ppo="paper"),
+                         ppo=dict(episodes=200_000, env={}, ppo="paper")),
+        "circle": dict(seeds=3, feedback=True, augment="paper", search=None,
+                       darc=dict(episodes=30_000, env=dict(action="context"), ppo="paper"),
+                       ppo=dict(episodes=30_000, env={}, ppo="paper")),
+    },
+    # Each change measured over 4 seeds (README: the levers): the action as a change of the
+    # offset, with the offset and the time left observed, took the obstacle task from 126/256
+    # to 181/256 test targets (5,000 -> 15,000 episodes) and reaching from 217 to 223/256
+    # (held-out 188 -> 210/256); drawing the goals not yet solved more often (focus 0.75) then
+    # gave 203/256 (held-out 171/256) and 233/256 (228/256). On the circle neither helped.
+    "ours": {
+        "num_envs": 64,
+        "reach": dict(seeds=2, feedback=True, augment="relabel", search=dict(phases=2),
+                      darc=dict(episodes=20_000, ppo="short", env=dict(
+                          action="delta", delta=1.0, time_left=True, focus=0.75)),
+                      ppo=dict(episodes=20_000, env=dict(focus=0.75), ppo="short"),
+                      ppo_k1=dict(episodes=20_000, env={}, ppo="k1", k=1)),
+        "obstacle": dict(seeds=4, feedback=True, augment="relabel", search=dict(phases=4),
+                         darc=dict(episodes=15_000, ppo="long", env=dict(
+                             action="delta", delta=0.25, time_left=True, focus=0.75)),
+                         ppo=dict(episodes=15_000, env=dict(focus=0.75), ppo="long"),
+                         ppo_k1=dict(episodes=15_000, env={}, ppo="k1", k=1)),
+        "circle": dict(seeds=3, feedback=True, augment="relabel", search=None,
+                       darc=dict(episodes=6_000, env=dict(action="offset"), ppo="track"),
+                       ppo=dict(episodes=6_000, env={}, ppo="track"),
+                       ppo_k1=dict(episodes=6_000, env={}, ppo="k1", k=1)),
+    },
 }
+# --quick: one seed, a few episodes, a small search.
+QUICK = dict(seeds=1, episodes={"reach": 300, "obstacle": 150, "circle": 40},
+             search=dict(population=4, iterations=2))
 MODELS = ("pd", "cesn", "search", "darc", "ppo", "ppo_k1")
-# The search bound (search_contexts) per task: one plan per decision for reaching's two,
-# four phases of five decisions for the obstacle task (16 candidates x 10 iterations).
-SEARCH = {"reach": dict(phases=2), "obstacle": dict(phases=4)}
-SEARCH_QUICK = dict(population=4, iterations=2)
+TRAINED = ("darc", "ppo", "ppo_k1")
+PAPER = {   # the paper's results, to print beside ours
+    "reach": {"cesn": "2/128", "darc": "77/128", "ppo": "15/128"},
+    "obstacle": {"cesn": "0/256", "darc": "256/256", "ppo": "171/256"},
+    "circle": {"pd": "ground truth", "cesn": "worst", "darc": "close to PD", "ppo": "worse"},
+}
 CURVE_POINTS = 10     # test-set evaluations during each training run
 ANIMATION = {"reach": dict(episodes=(0, 1, 2), stride=2),
              "obstacle": dict(episodes=(0, 1, 2), stride=4),
              "circle": dict(episodes=(0,), stride=6)}   # test goals shown, steps per frame
 
 
-def env_options(task, model):
-    """The TaskEnv options PROTOCOL gives a model: DARC's, or the PPO baselines'."""
-    return PROTOCOL[task].get("darc_env" if model == "darc" else "ppo_env", {})
+def protocol_models(protocol, task):
+    """The models a protocol runs on a task, in MODELS' order."""
+    spec = PROTOCOLS[protocol][task]
+    return tuple(m for m in MODELS if m in ("pd", "cesn") or (m == "search" and spec["search"])
+                 or (m in TRAINED and m in spec))
 
 
+def model_settings(protocol, task, model, quick=False):
+    """What a protocol trains for one model: episodes, TaskEnv options, PPO settings, k and the
+    number of parallel envs."""
+    if model not in TRAINED or model not in PROTOCOLS[protocol][task]:
+        raise ValueError(f"the {protocol!r} protocol trains no {model!r} on {task!r}")
+    m = PROTOCOLS[protocol][task][model]
+    return dict(episodes=QUICK["episodes"][task] if quick else m["episodes"], env_kw=m["env"],
+                ppo_kw=PPO_CONFIGS[m["ppo"]], k=m.get("k"),
+                num_envs=PROTOCOLS[protocol]["num_envs"])
+
+
+def protocol_cesn(protocol, task, seed):
+    """Stage 1 of a protocol for one training seed: the CESN fitted with that seed."""
+    spec = PROTOCOLS[protocol][task]
+    return fit_task_cesn(task, seed, feedback=spec["feedback"], augment=spec["augment"])
+
+
+# ---------------------------------------------------------------------------------------
+# Experiments: every model on a task's test goals (paper Section 5)
+# ---------------------------------------------------------------------------------------
 def evaluate_pd(task, goals):
     """The PD controller (ground truth) on every goal, in evaluate()'s format."""
     spec = TASKS[task]
@@ -699,22 +765,25 @@ def test_score(task, result):
     return int(np.sum(result["final_distance"] < SUCCESS_RADIUS))
 
 
-def run_model(task, model, seed, episodes, cesn, sets, quick=False, save_dir=None):
-    """Train one model (DARC, PPO or PPO at k = 1) with one seed and evaluate it with its mean
-    action, also CURVE_POINTS times during training; PD, the CESN alone and the search need no
-    training. Returns per-episode results."""
+def run_model(task, model, seed, protocol, cesn, sets, quick=False, save_dir=None,
+              episodes=None):
+    """One model with one seed (and that seed's CESN): PD, the CESN alone and the search need no
+    training; DARC, PPO and PPO at k = 1 train as the protocol says (`episodes` overrides its
+    count) and are evaluated with their mean action, also CURVE_POINTS times during training.
+    Returns per-episode results."""
     t0, curve, held = time.perf_counter(), [], None
     if model == "pd":
         test = evaluate_pd(task, sets["test"])
     elif model == "cesn":
         test = evaluate(None, task, sets["test"], cesn=cesn)
     elif model == "search":
-        config = {**SEARCH[task], **(SEARCH_QUICK if quick else {})}
+        config = {**PROTOCOLS[protocol][task]["search"], **(QUICK["search"] if quick else {})}
         test = search_contexts(task, sets["test"], cesn, seed=seed, **config)
         held = search_contexts(task, sets["heldout"], cesn, seed=seed, **config)
     else:
-        net, k = (cesn if model == "darc" else None), (1 if model == "ppo_k1" else None)
-        env_kw = env_options(task, model)
+        m = model_settings(protocol, task, model, quick)
+        episodes = episodes or m["episodes"]
+        net, k, env_kw = (cesn if model == "darc" else None), m["k"], m["env_kw"]
         every = max(1, episodes // CURVE_POINTS)
 
         def progress(agent, entry):
@@ -727,7 +796,8 @@ def run_model(task, model, seed, episodes, cesn, sets, quick=False, save_dir=Non
                   f"{time.perf_counter() - t0:6.1f} s", flush=True)
 
         agent, history = train(task, sets["test"], episodes, cesn=net, k=k, seed=seed,
-                               log_every=0, callback=progress, env_kw=env_kw)
+                               num_envs=m["num_envs"], log_every=0, callback=progress,
+                               env_kw=env_kw, **m["ppo_kw"])
         test = evaluate(agent.act, task, sets["test"], cesn=net, k=k, env_kw=env_kw)
         if not curve or curve[-1][0] != history[-1]["episodes"]:
             curve.append((history[-1]["episodes"], test_score(task, test)))
@@ -737,31 +807,35 @@ def run_model(task, model, seed, episodes, cesn, sets, quick=False, save_dir=Non
             agent.save(os.path.join(save_dir, model_file(task, model, seed)))
     return {"task": task, "model": model, "seed": seed, "test": test, "heldout": held,
             "curve": curve, "seconds": time.perf_counter() - t0,
-            "episodes": 0 if model in ("pd", "cesn", "search") else episodes}
+            "episodes": episodes if model in TRAINED else 0}
 
 
-TRAINED_FORMAT = "darc.trained/1"
-TRAINED = ("darc", "ppo", "ppo_k1")
+TRAINED_FORMAT = "darc.trained/2"
 
 
 def model_file(task, model, seed):
     return f"{task}_{model}_seed{seed}.npz"
 
 
-def save_trained(task, cesn, seeds, episodes, directory):
-    """The manifest of a task's trained models in directory/models: what load_trained needs."""
-    cesn.save(os.path.join(directory, f"{task}_cesn.npz"))
-    manifest = {"format": TRAINED_FORMAT, "task": task, "episodes": episodes,
-                "cesn": f"{task}_cesn.npz", "darc_env": env_options(task, "darc"),
-                "ppo_env": env_options(task, "ppo"),
-                "files": {m: [model_file(task, m, s) for s in range(seeds)] for m in TRAINED}}
+def save_trained(task, protocol, cesns, models, settings, directory):
+    """Each seed's CESN and the manifest of a task's trained models (directory/TASK.json):
+    what load_trained needs."""
+    for seed, cesn in enumerate(cesns):
+        cesn.save(os.path.join(directory, model_file(task, "cesn", seed)))
+    manifest = {"format": TRAINED_FORMAT, "task": task, "protocol": protocol,
+                "cesn": [model_file(task, "cesn", s) for s in range(len(cesns))],
+                "env": {m: settings[m]["env_kw"] for m in models},
+                "k": {m: settings[m]["k"] for m in models},
+                "files": {m: [model_file(task, m, s) for s in range(len(cesns))]
+                          for m in models}}
     with open(os.path.join(directory, f"{task}.json"), "w") as f:
         json.dump(manifest, f, indent=1)
 
 
 def load_trained(task, directory="results"):
-    """The models that `python darc.py` trained for a task, without training: {"cesn": CESN,
-    "darc": [PPO per seed], "ppo": [...], "ppo_k1": [...], "darc_env": DARC's TaskEnv options}."""
+    """The models that `python darc.py` trained for a task, without training: {"cesn": [CESN
+    per seed], "darc": [PPO per seed], "ppo": [...], ..., "env": each model's TaskEnv options,
+    "k": each model's decision period (None: the task's)}. Seed s of a model ran with CESN s."""
     models = os.path.join(directory, "models")
     try:
         with open(os.path.join(models, f"{task}.json")) as f:
@@ -772,11 +846,10 @@ def load_trained(task, directory="results"):
     if manifest.get("format") != TRAINED_FORMAT or manifest.get("task") != task:
         raise ValueError(f"{models}/{task}.json was written by another version of darc.py "
                          f"(format {manifest.get('format')!r}, expected {TRAINED_FORMAT!r})")
-    out = {"cesn": CESN.load(os.path.join(models, manifest["cesn"])),
-           "darc_env": manifest["darc_env"]}
-    for model in TRAINED:
-        out[model] = [ppo.PPO.load(os.path.join(models, name))
-                      for name in manifest["files"][model]]
+    out = {"cesn": [CESN.load(os.path.join(models, name)) for name in manifest["cesn"]],
+           "env": manifest["env"], "k": manifest["k"], "protocol": manifest["protocol"]}
+    for model, names in manifest["files"].items():
+        out[model] = [ppo.PPO.load(os.path.join(models, name)) for name in names]
     return out
 
 
@@ -795,7 +868,7 @@ def summarize(task, runs):
             continue
         cat = lambda key, part="test": np.concatenate([r[part][key] for r in mine])
         d, length = cat("final_distance"), cat("path_length")
-        entry = {"success": int(np.sum(d < SUCCESS_RADIUS)), "n": len(d),
+        entry = {"success": int(np.sum(d < SUCCESS_RADIUS)), "n": len(d), "seeds": len(mine),
                  "collision_steps": int(cat("collision_steps").sum()),
                  "train_episodes": mine[0]["episodes"],
                  "train_seconds": float(np.mean([r["seconds"] for r in mine]))}
@@ -808,6 +881,7 @@ def summarize(task, runs):
             held = cat("final_distance", "heldout")
             entry["heldout_success"] = int(np.sum(held < SUCCESS_RADIUS))
             entry["heldout_n"] = len(held)
+            entry["heldout_collision_steps"] = int(cat("collision_steps", "heldout").sum())
         if model == "search":
             entry["rollouts_per_target"] = mine[0]["test"]["rollouts"]
         if mine[0]["curve"]:   # the seeds' curves share their episode counts
@@ -824,13 +898,13 @@ def summarize(task, runs):
 
 
 def markdown_table(task, summary):
-    rows = ["| model | ours | paper | final distance (mm) | path length (m) | collision steps "
+    rows = ["| model | here | paper | final distance (mm) | path length (m) | collision steps "
             "| held-out | episodes/run | train s/run |", "|" + " --- |" * 9]
     for model, s in summary.items():
-        ours = (f"{s['tracking_error_mean'] * 1000:.2f} ± {s['tracking_error_sem'] * 1000:.2f} mm"
+        here = (f"{s['tracking_error_mean'] * 1000:.2f} ± {s['tracking_error_sem'] * 1000:.2f} mm"
                 if task == "circle" else f"{s['success']}/{s['n']}")
         held = f"{s['heldout_success']}/{s['heldout_n']}" if "heldout_n" in s else "-"
-        rows.append(f"| {model} | {ours} | {PAPER[task][model]} | "
+        rows.append(f"| {model} | {here} | {PAPER[task].get(model, '-')} | "
                     f"{s['final_distance_mean'] * 1000:.1f} ± {s['final_distance_sem'] * 1000:.1f}"
                     f" | {s['path_length_mean']:.3f} ± {s['path_length_sem']:.3f} | "
                     f"{s['collision_steps']} | {held} | {s['train_episodes']} | "
@@ -1013,65 +1087,90 @@ def worker_pool(workers):
             del os.environ[name]
 
 
-def run_task(task, quick=False, seeds=None, episodes=None, out="results", workers=2):
-    """Stage 1 and every model of a task; writes the figures, returns (summary, runs)."""
-    budget = 1 if quick else 0       # index into PROTOCOL's (full, quick) pairs
-    seeds = seeds or PROTOCOL[task]["seeds"][budget]
-    episodes = episodes or PROTOCOL[task]["episodes"][budget]
+def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, models=None,
+             out="results", workers=2):
+    """Stage 1 (a CESN per seed) and the protocol's models (or `models`) on a task; writes the
+    models, figures and GIF, returns (summary, runs)."""
+    spec = PROTOCOLS[protocol][task]
+    seeds = seeds or (QUICK["seeds"] if quick else spec["seeds"])
+    models = [m for m in protocol_models(protocol, task) if models is None or m in models]
     t0 = time.perf_counter()
     sets = target_sets(task)
-    cesn = fit_task_cesn(task)
-    stage1 = {}   # the CESN alone on each target set (circle tracking has only its one goal)
+    cesns = [protocol_cesn(protocol, task, s) for s in range(seeds)]
+    stage1 = {}   # the CESN alone on each target set, per seed (the circle has its one goal)
     for name, goals in sets.items() if task != "circle" else ():
-        hits = np.sum(evaluate(None, task, goals, cesn=cesn)["final_distance"] < SUCCESS_RADIUS)
-        stage1[f"cesn_{name}"] = f"{hits}/{len(goals)}"
-    print(f"[{task}] CESN fitted in {time.perf_counter() - t0:.1f} s" + (
-        "; success within 1 cm: " + ", ".join(f"{k} {v}" for k, v in stage1.items())
+        stage1[name] = [int(np.sum(evaluate(None, task, goals, cesn=c)["final_distance"]
+                                   < SUCCESS_RADIUS)) for c in cesns]
+    print(f"[{task}, {protocol}] {seeds} CESNs fitted in {time.perf_counter() - t0:.1f} s" + (
+        "; the CESN alone within 1 cm, per seed: " + ", ".join(
+            f"{name} {'/'.join(map(str, hits))} of {len(sets[name])}"
+            for name, hits in stage1.items())
         if stage1 else ""), flush=True)
-    models = os.path.join(out, "models")
-    os.makedirs(models, exist_ok=True)
-    # Longest jobs first, so the two workers finish together.
-    jobs = [(task, m, s, episodes, cesn, sets, quick, models) for m in ("ppo_k1", "darc", "ppo")
-            for s in range(seeds)]
-    jobs += [(task, m, 0, 0, cesn, sets, quick)
-             for m in ("search", "pd", "cesn") if m != "search" or task in SEARCH]
+    directory = os.path.join(out, "models")
+    os.makedirs(directory, exist_ok=True)
+    trained = [m for m in models if m in TRAINED]
+    settings = {m: model_settings(protocol, task, m, quick) for m in trained}
+    if episodes:
+        settings = {m: {**v, "episodes": episodes} for m, v in settings.items()}
+    # The longest jobs first (by control steps), so that the workers finish together.
+    cost = lambda m: settings[m]["episodes"] * (1 if m == "ppo_k1" else 0.5)
+    jobs = [(task, m, s, protocol, cesns[s], sets, quick, directory, settings[m]["episodes"])
+            for m in sorted(trained, key=cost, reverse=True) for s in range(seeds)]
+    jobs += [(task, m, s, protocol, cesns[s], sets, quick)
+             for m in ("search", "cesn") if m in models for s in range(seeds)]
+    jobs += [(task, "pd", 0, protocol, None, sets)] * ("pd" in models)
     if workers > 1:
         with worker_pool(workers) as pool:
             runs = pool.starmap(run_model, jobs, chunksize=1)
     else:
         runs = [run_model(*job) for job in jobs]
-    save_trained(task, cesn, seeds, episodes, models)
+    save_trained(task, protocol, cesns, trained, settings, directory)
     summary = summarize(task, runs)
     seed0 = {r["model"]: r["test"] for r in runs if r["seed"] == 0}
-    animate(task, {m: seed0[m] for m in ("pd", "cesn", "darc", "ppo")}, sets["test"],
-            os.path.join(out, f"{task}.gif"), **ANIMATION[task])
-    for name, fig in (("contexts", plot_contexts(task, seed0["darc"], sets["test"])),
-                      ("targets", plot_targets(task, sets)),
-                      ("trajectories", plot_trajectories(task, runs, sets)),
-                      ("bars", plot_bars(task, summary)),
-                      ("learning", plot_learning(task, summary))):
+    shown = {m: seed0[m] for m in ("pd", "cesn", "darc", "ppo") if m in seed0}
+    animate(task, shown, sets["test"], os.path.join(out, f"{task}.gif"), **ANIMATION[task])
+    figures = [("targets", plot_targets(task, sets)),
+               ("trajectories", plot_trajectories(task, runs, sets)),
+               ("bars", plot_bars(task, summary)), ("learning", plot_learning(task, summary))]
+    if "darc" in seed0:
+        figures.append(("contexts", plot_contexts(task, seed0["darc"], sets["test"])))
+    for name, fig in figures:
         fig.savefig(os.path.join(out, f"{task}_{name}.png"), dpi=110)
-    print(f"\n## {task} ({seeds} seeds x {episodes} episodes; {time.perf_counter() - t0:.0f} s)"
+    print(f"\n## {task}, protocol {protocol} ({seeds} seeds; {time.perf_counter() - t0:.0f} s)"
           f"\n\n{markdown_table(task, summary)}\n", flush=True)
-    return {**summary, "stage1": stage1, "darc_env": env_options(task, "darc"),
-            "ppo_env": env_options(task, "ppo"), "seconds": time.perf_counter() - t0}, runs
+    return {**summary, "stage1": stage1, "seconds": time.perf_counter() - t0,
+            "settings": {"protocol": protocol, "seeds": seeds, "cesn": cesns[0].config,
+                         "feedback": spec["feedback"], "augment": spec["augment"],
+                         "search": spec["search"], "models": models,
+                         **{m: settings[m] for m in trained}}}, runs
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description="Reproduce the DARC paper's experiments.")
     parser.add_argument("task", nargs="?", default="all", choices=("all", *TASKS))
+    parser.add_argument("--protocol", default="ours", choices=tuple(PROTOCOLS),
+                        help="paper: the paper's method as written; ours: with the project's "
+                        "changes (default)")
+    parser.add_argument("--models", help=f"comma-separated, from {','.join(MODELS)} (default: "
+                        "all the protocol's)")
     parser.add_argument("--quick", action="store_true", help="small budget, for smoke tests")
     parser.add_argument("--seeds", type=int, help="training seeds per model")
     parser.add_argument("--episodes", type=int, help="training episodes per run")
-    parser.add_argument("--out", help="directory for summary.json and the figures "
-                        "(default results/, or results/quick/ with --quick)")
+    parser.add_argument("--out", help="directory for summary.json and the figures (default "
+                        "results/, results/paper/ for the paper protocol; quick/ inside with "
+                        "--quick)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="parallel training processes")
     args = parser.parse_args(argv)
     if (args.seeds is not None and args.seeds < 1) or (args.episodes is not None
                                                        and args.episodes < 1):
         parser.error("--seeds and --episodes must be positive")
-    args.out = args.out or ("results/quick" if args.quick else "results")
+    models = None if args.models is None else args.models.split(",")
+    if models is not None and (not models or not set(models) <= set(MODELS)):
+        parser.error(f"--models takes names from {', '.join(MODELS)}, got {args.models!r}")
+    default = os.path.join("results", *["paper"] * (args.protocol == "paper"),
+                           *["quick"] * args.quick)
+    args.out = args.out or default
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, "summary.json")
     summary = {}
@@ -1080,8 +1179,8 @@ def main(argv=None):
             summary = json.load(f)
     t0 = time.perf_counter()
     for task in (TASKS if args.task == "all" else [args.task]):
-        summary[task], _ = run_task(task, args.quick, args.seeds, args.episodes, args.out,
-                                    args.workers)
+        summary[task], _ = run_task(task, args.protocol, args.quick, args.seeds, args.episodes,
+                                    models, args.out, args.workers)
         with open(path, "w") as f:
             json.dump(summary, f, indent=1)
     print(f"total {time.perf_counter() - t0:.0f} s; wrote {path} and the figures")

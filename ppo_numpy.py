@@ -39,9 +39,10 @@ class MLP:
     """y = W_L tanh(... tanh(x W_1 + b_1) ...) + b_L. All weights and biases live in one flat
     vector `params` (and their gradients in `grad`), so the optimiser updates a single array."""
 
-    def __init__(self, sizes, out_gain, rng):
+    def __init__(self, sizes, out_gain, rng, dtype=np.float64):
         shapes = [(m, n) for m, n in zip(sizes[:-1], sizes[1:])]
-        self.params = np.zeros(sum(m * n + n for m, n in shapes))
+        self.dtype = np.dtype(dtype)
+        self.params = np.zeros(sum(m * n + n for m, n in shapes), self.dtype)
         self.grad = np.zeros_like(self.params)
         self.W, self.b, self.dW, self.db = [], [], [], []
         i = 0
@@ -56,13 +57,14 @@ class MLP:
 
     def forward(self, x):
         """Return the output and the list of layer inputs that backward() needs."""
-        acts = [x]
+        acts = [np.asarray(x, self.dtype)]
         for W, b in zip(self.W[:-1], self.b[:-1]):
             acts.append(np.tanh(acts[-1] @ W + b))
         return acts[-1] @ self.W[-1] + self.b[-1], acts
 
     def backward(self, acts, dy):
         """Write dLoss/dparams into self.grad, given dy = dLoss/dy."""
+        dy = np.asarray(dy, self.dtype)
         for k in range(len(self.W) - 1, -1, -1):
             self.dW[k][:] = acts[k].T @ dy
             self.db[k][:] = dy.sum(axis=0)
@@ -190,10 +192,10 @@ class PPO:
 
     Hyper-parameters (CleanRL's continuous-control defaults; typical ranges in brackets):
       hidden          hidden layer sizes of both networks                   (64, 64)
-      rollout_steps   transitions collected per update, over all envs       [512, 8192]
-      epochs          passes over each rollout                              [3, 30]
+      rollout_steps   transitions collected per update, over all envs       [256, 8192]
+      epochs          passes over each rollout                              [3, 100]
       minibatch_size  transitions per gradient step                         [32, 4096]
-      gamma           discount factor                                       [0.9, 0.999]
+      gamma           discount factor (1: episodes of a few decisions)      [0.9, 1]
       gae_lambda      GAE lambda                                            [0.9, 1.0]
       clip            PPO ratio clip epsilon                                [0.1, 0.3]
       ent_coef        entropy bonus coefficient                             [0, 0.01]
@@ -202,23 +204,28 @@ class PPO:
       lr_critic       Adam learning rate of the critic                      [1e-5, 1e-3]
       anneal_lr       decay both learning rates linearly to zero
       max_grad_norm   global gradient-norm clip, per network                [0.5, 5]
-      init_log_std    initial log standard deviation of the policy          [-1, 0]
+      init_log_std    initial log standard deviation of the policy          [-3, 0]
+                      (below -1 when the action corrects a good default, as DARC's does)
       normalize_obs   standardise observations with running statistics (clipped at +-10)
       scale_rewards   divide rewards by the std of a running discounted return
-    The paper's setting: PPO(..., rollout_steps=2000, epochs=100, lr_actor=1e-3, lr_critic=1e-4).
+      dtype           the networks' float type: "float32" runs an update about 2.7x faster
+                      on a CPU (as PyTorch does by default), "float64" checks gradients exactly
+    The DARC paper's setting: PPO(..., rollout_steps=2000, epochs=100, lr_actor=1e-3,
+    lr_critic=1e-4); minibatch_size=2000 reads its "batch of 2000 transitions ... over 100
+    epochs" as 100 full-batch gradient steps per update.
     """
 
     def __init__(self, obs_dim, act_dim, hidden=(64, 64), seed=0, rollout_steps=2048, epochs=10,
                  minibatch_size=64, gamma=0.99, gae_lambda=0.95, clip=0.2, ent_coef=0.0,
                  vf_coef=0.5, lr_actor=3e-4, lr_critic=3e-4, anneal_lr=True, max_grad_norm=0.5,
-                 init_log_std=0.0, normalize_obs=True, scale_rewards=True):
+                 init_log_std=0.0, normalize_obs=True, scale_rewards=True, dtype="float64"):
         self.config = dict(obs_dim=obs_dim, act_dim=act_dim, hidden=tuple(hidden), seed=seed,
                            rollout_steps=rollout_steps, epochs=epochs,
                            minibatch_size=minibatch_size, gamma=gamma, gae_lambda=gae_lambda,
                            clip=clip, ent_coef=ent_coef, vf_coef=vf_coef, lr_actor=lr_actor,
                            lr_critic=lr_critic, anneal_lr=anneal_lr, max_grad_norm=max_grad_norm,
                            init_log_std=init_log_std, normalize_obs=normalize_obs,
-                           scale_rewards=scale_rewards)
+                           scale_rewards=scale_rewards, dtype=str(np.dtype(dtype)))
         for name, value in self.config.items():
             setattr(self, name, value)
         if min(obs_dim, act_dim, rollout_steps, epochs, minibatch_size) < 1:
@@ -226,8 +233,8 @@ class PPO:
                              "must be positive")
         self.rng = np.random.default_rng(seed)
         sizes = (obs_dim, *hidden)
-        self.actor = MLP((*sizes, act_dim), 0.01, self.rng)
-        self.critic = MLP((*sizes, 1), 1.0, self.rng)
+        self.actor = MLP((*sizes, act_dim), 0.01, self.rng, dtype)
+        self.critic = MLP((*sizes, 1), 1.0, self.rng, dtype)
         self.log_std = np.full(act_dim, float(init_log_std))
         self.log_std_grad = np.zeros(act_dim)
         self.actor_opt = Adam([self.actor.params, self.log_std], lr_actor)
@@ -320,51 +327,6 @@ class PPO:
         return {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
 
     # -- training ------------------------------------------------------------------------
-    def imitate(self, obs, actions, rewards, epochs=100, lr=1e-3):
-        """Behaviour cloning as a warm start for learn(): fit the policy mean to demonstrated
-        actions and the value to their discounted returns, by least squares on minibatches.
-
-        obs (E, T, obs_dim), actions (E, T, act_dim), rewards (E, T): E whole episodes of T
-        steps that terminate. The observation and return statistics start from these episodes,
-        and the value learns returns scaled as learn() scales them. Returns the final mean
-        squared errors of the mean action and of the value."""
-        obs, actions, rewards = (np.asarray(a, dtype=float) for a in (obs, actions, rewards))
-        E, T = rewards.shape
-        if obs.shape != (E, T, self.obs_dim) or actions.shape != (E, T, self.act_dim):
-            raise ValueError(f"need obs (E, T, {self.obs_dim}), actions (E, T, {self.act_dim}) "
-                             f"and rewards (E, T); got {obs.shape}, {actions.shape}, "
-                             f"{rewards.shape}")
-        if not all(np.all(np.isfinite(a)) for a in (obs, actions, rewards)):
-            raise ValueError("demonstrations contain NaN or inf")
-        flat_obs = obs.reshape(E * T, self.obs_dim)
-        if self.normalize_obs:
-            self.obs_rms.update(flat_obs)
-        if self.scale_rewards:   # the running discounted return that learn() would have seen
-            discounted = np.zeros(E)
-            for t in range(T):
-                discounted = discounted * self.gamma + rewards[:, t]
-                self.ret_rms.update(discounted)
-            rewards = rewards / np.sqrt(self.ret_rms.var + 1e-8)
-        # Discounted returns: GAE with lambda 1 and no values, each episode ending at its end.
-        zeros, end = np.zeros((T, E)), np.zeros((T, E))
-        end[-1] = 1.0
-        returns = compute_gae(rewards.T, zeros, zeros, end, self.gamma, 1.0)[0].T
-        x, a, r = self.normalize(flat_obs), actions.reshape(E * T, -1), returns.ravel()
-        actor_opt, critic_opt = Adam([self.actor.params], lr), Adam([self.critic.params], lr)
-        for _ in range(epochs):
-            order = self.rng.permutation(E * T)
-            for start in range(0, E * T, self.minibatch_size):
-                idx = order[start:start + self.minibatch_size]
-                for net, opt, target in ((self.actor, actor_opt, a), (self.critic, critic_opt,
-                                                                      r[:, None])):
-                    y, cache = net.forward(x[idx])
-                    net.backward(cache, (y - target[idx]) / len(idx))   # d/dy of 0.5 mean err^2
-                    clip_grad_norm([net.grad], self.max_grad_norm)
-                    opt.step([net.grad])
-        mean_err = np.mean((self.actor.forward(x)[0] - a) ** 2)
-        value_err = np.mean((self.critic.forward(x)[0][:, 0] - r) ** 2)
-        return float(mean_err), float(value_err)
-
     def learn(self, env, total_steps, callback=None, log_every=1, seed=None):
         """Train for total_steps environment steps. env: a Gymnasium-style env, a list of them,
         or a vector env (num_envs, batched reset/step, same-step autoreset with
