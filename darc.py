@@ -726,7 +726,7 @@ def model_settings(protocol, task, model, quick=False):
         raise ValueError(f"the {protocol!r} protocol trains no {model!r} on {task!r}")
     m = PROTOCOLS[protocol][task][model]
     return dict(episodes=QUICK["episodes"][task] if quick else m["episodes"], env_kw=m["env"],
-                ppo_kw=PPO_CONFIGS[m["ppo"]], k=m.get("k"),
+                ppo_kw={**PPO_CONFIGS[m["ppo"]], **m.get("ppo_kw", {})}, k=m.get("k"),
                 num_envs=PROTOCOLS[protocol]["num_envs"])
 
 
@@ -766,11 +766,11 @@ def test_score(task, result):
 
 
 def run_model(task, model, seed, protocol, cesn, sets, quick=False, save_dir=None,
-              episodes=None):
+              episodes=None, env_kw=None, ppo_kw=None):
     """One model with one seed (and that seed's CESN): PD, the CESN alone and the search need no
-    training; DARC, PPO and PPO at k = 1 train as the protocol says (`episodes` overrides its
-    count) and are evaluated with their mean action, also CURVE_POINTS times during training.
-    Returns per-episode results."""
+    training; DARC, PPO and PPO at k = 1 train as the protocol says (episodes, and entries of
+    env_kw and ppo_kw, override its settings) and are evaluated with their mean action, also
+    CURVE_POINTS times during training. Returns per-episode results."""
     t0, curve, held = time.perf_counter(), [], None
     if model == "pd":
         test = evaluate_pd(task, sets["test"])
@@ -782,8 +782,9 @@ def run_model(task, model, seed, protocol, cesn, sets, quick=False, save_dir=Non
         held = search_contexts(task, sets["heldout"], cesn, seed=seed, **config)
     else:
         m = model_settings(protocol, task, model, quick)
-        episodes = episodes or m["episodes"]
-        net, k, env_kw = (cesn if model == "darc" else None), m["k"], m["env_kw"]
+        episodes, env_kw = episodes or m["episodes"], {**m["env_kw"], **(env_kw or {})}
+        net, k, ppo_kw = (cesn if model == "darc" else None), m["k"], {**m["ppo_kw"],
+                                                                          **(ppo_kw or {})}
         every = max(1, episodes // CURVE_POINTS)
 
         def progress(agent, entry):
@@ -797,7 +798,7 @@ def run_model(task, model, seed, protocol, cesn, sets, quick=False, save_dir=Non
 
         agent, history = train(task, sets["test"], episodes, cesn=net, k=k, seed=seed,
                                num_envs=m["num_envs"], log_every=0, callback=progress,
-                               env_kw=env_kw, **m["ppo_kw"])
+                               env_kw=env_kw, **ppo_kw)
         test = evaluate(agent.act, task, sets["test"], cesn=net, k=k, env_kw=env_kw)
         if not curve or curve[-1][0] != history[-1]["episodes"]:
             curve.append((history[-1]["episodes"], test_score(task, test)))
@@ -914,6 +915,28 @@ def markdown_table(task, summary):
                     f"({summary['search']['rollouts_per_target']} rollouts per target). It sees "
                     "each target's outcome: not a policy, but a bound on what stage 2 can get "
                     "from this CESN.")
+    return "\n".join(rows)
+
+
+def comparison_table(task, summaries):
+    """A markdown table of a task beside the paper's figures: one row per model, one column per
+    protocol (summaries maps a protocol's name to its summary.json entry for the task). A cell
+    is the test success (held-out in brackets) or the circle's tracking error."""
+    def cell(s):
+        if s is None:
+            return "-"
+        if task == "circle":
+            return f"{s['tracking_error_mean'] * 1000:.2f} ± {s['tracking_error_sem'] * 1000:.2f} mm"
+        held = f" ({s['heldout_success']}/{s['heldout_n']})" if "heldout_n" in s else ""
+        hits = f", {s['collision_steps']} collision steps" if s["collision_steps"] else ""
+        return f"{s['success']}/{s['n']}{held}{hits}"
+    names = list(summaries)
+    rows = ["| model | the paper | " + " | ".join(f"`{p}`" for p in names) + " |",
+            "|" + " --- |" * (2 + len(names))]
+    for model in MODELS:
+        if any(model in summaries[p] for p in names):
+            rows.append(f"| {model} | {PAPER[task].get(model, '-')} | "
+                        + " | ".join(cell(summaries[p].get(model)) for p in names) + " |")
     return "\n".join(rows)
 
 

@@ -358,6 +358,23 @@ def test_ppo_loss_gradient_matches_finite_differences():
         assert rel_error(grad, numerical_grad(loss, param)) < 1e-6
 
 
+def test_float32_networks_give_the_float64_gradient_and_save_their_type(tmp_path):
+    rng = np.random.default_rng(2)
+    exact, fast = (ppo.PPO(6, 2, hidden=(8, 8), seed=2, dtype=d) for d in ("float64", "float32"))
+    assert fast.actor.params.dtype == np.float32 and exact.actor.params.dtype == np.float64
+    obs, act = rng.standard_normal((32, 6)), rng.standard_normal((32, 2))
+    logp, adv, ret = -rng.random(32), rng.standard_normal(32), rng.standard_normal(32)
+    loss64, _ = exact.loss_and_grad(obs, act, logp, adv, ret)
+    loss32, _ = fast.loss_and_grad(obs, act, logp, adv, ret)
+    assert abs(loss64 - loss32) < 1e-5
+    for a, b in ((exact.actor.grad, fast.actor.grad), (exact.critic.grad, fast.critic.grad)):
+        assert rel_error(a, b.astype(float)) < 1e-5
+    fast.save(tmp_path / "fast.npz")
+    loaded = ppo.PPO.load(tmp_path / "fast.npz")
+    assert loaded.actor.params.dtype == np.float32
+    assert np.array_equal(loaded.act(obs), fast.act(obs))
+
+
 def test_adam_minimises_a_quadratic_and_clipping_bounds_the_norm():
     rng = np.random.default_rng(2)
     a = rng.standard_normal((5, 5))
@@ -464,27 +481,6 @@ def test_ppo_bad_input_and_nan_stop_training():
         ppo.PPO(4, 2, rollout_steps=64).learn(NaNReward(), total_steps=128, log_every=0)
 
 
-def test_ppo_imitate_fits_demonstrated_actions_and_their_returns():
-    rng = np.random.default_rng(0)
-    obs = rng.uniform(-1, 1, (40, 10, 4))
-    obs[:, :, 0], obs[:, :, 1] = rng.uniform(0, 1, (40, 1)), np.linspace(0, 1, 10)
-    actions = 0.8 * np.tanh(obs @ rng.standard_normal((4, 2)))
-    rewards = obs[:, :, 0].copy()     # the same each step: returns are a function of obs[:2]
-    agent = ppo.PPO(4, 2, seed=0, gamma=0.9)
-    before = np.mean((agent.act(obs.reshape(-1, 4)) - actions.reshape(-1, 2)) ** 2)
-    mean_err, value_err = agent.imitate(obs, actions, rewards, epochs=200)
-    after = np.mean((agent.act(obs.reshape(-1, 4)) - actions.reshape(-1, 2)) ** 2)
-    assert after == pytest.approx(mean_err) and after < 0.01 * before, (before, after)
-    scale = np.sqrt(agent.ret_rms.var + 1e-8)    # the value learns returns as learn() scales them
-    returns = sum(0.9 ** j * np.pad(rewards[:, j:], ((0, 0), (0, j))) for j in range(10)) / scale
-    assert np.mean((agent.value(obs.reshape(-1, 4)) - returns.ravel()) ** 2) < 0.01 * returns.var()
-    assert value_err < 0.01 * returns.var()
-    with pytest.raises(ValueError, match="need obs"):
-        agent.imitate(obs[:, :, :3], actions, rewards)
-    with pytest.raises(ValueError, match="NaN"):
-        agent.imitate(obs, actions, np.full((40, 10), np.nan))
-
-
 def test_ppo_numpy_works_copied_alone():
     _import_alone("ppo_numpy")
 
@@ -582,34 +578,61 @@ def test_cesn_bad_input_raises(tmp_path):
     f = np.array([0.1, 0.2, 0.3, 0.4])
     assert np.array_equal(loaded.step(np.ones(2) * 0.1, f), cesn.step(np.ones(2) * 0.1, f))
     data = dict(np.load(tmp_path / "cesn.npz"))
-    data["W_c"] = data["W_c"][:5]
+    data["W_out"] = data["W_out"][:, :5]
     np.savez(tmp_path / "bad.npz", **data)
     with pytest.raises(ValueError, match="shape"):
         darc.CESN.load(tmp_path / "bad.npz")
 
 
-def test_task_env_holds_action_and_rewards_match_hand_computation():
+def test_a_seed_gives_one_cesn_and_two_seeds_two():
+    first, again, other = (darc.protocol_cesn("paper", "reach", s) for s in (0, 0, 1))
+    assert first.n_feedback == 0 and first.config["seed"] == 0    # the paper's reaching CESN
+    for name in ("W_x", "W_c", "W_b", "W_out"):
+        assert np.array_equal(getattr(first, name), getattr(again, name))
+        assert not np.allclose(getattr(first, name), getattr(other, name))
+    assert darc.protocol_cesn("ours", "obstacle", 1).n_feedback == 4
+    # The reservoir is the same with any number of BLAS threads (the saved CESN keeps only
+    # what fit() computed, and rebuilds W_x from the seed).
+    code = "import darc, sys; sys.stdout.write(darc.CESN(2, 4, 4, seed=3).W_x.tobytes().hex())"
+    seen = {subprocess.run([sys.executable, "-c", code], cwd=HERE, capture_output=True,
+                           text=True, env={**os.environ, **{k: n for k in darc.BLAS_THREADS}},
+                           timeout=120).stdout for n in ("1", "2")}
+    assert len(seen) == 1 and len(next(iter(seen))) == 2 * 8 * 300 * 300
+
+
+def test_task_env_actions_give_the_hand_computed_contexts_and_rewards():
     demos = r2d.collect_demonstrations([(0.12, 0.05), (0.1, 0.1)], 50)
     cesn = darc.CESN(2, 4, 4, n_reservoir=50, seed=0).fit(demos, augment="paper")
-    goal, task = np.array([[0.12, 0.05]]), darc.TASKS["reach"]
+    goal = np.array([[0.12, 0.05]])
+    script = [np.array([[0.3, -0.2]]), np.array([[-0.5, 0.9]])]
+    offsets = [0.5 * script[0], np.clip(0.5 * script[0] + 0.5 * script[1], -1, 1)]
+    by_hand_contexts = {   # the context of each of the two decisions, by hand
+        "context": [0.21 * a for a in script],
+        "offset": [goal + 0.2 * a for a in script],
+        "delta": [goal + 0.2 * o for o in offsets],
+        "alone": [goal, goal]}
     paid = 0
-    for script in ([[0.3, -0.2], [-0.5, 0.4]], [[0.0, 0.0], [0.0, 0.0]]):
-        actions = [np.array([a]) for a in script]
-        env = darc.TaskEnv("reach", goal, num_envs=1, cesn=cesn)
+    for action, contexts in by_hand_contexts.items():
+        kw = {"alone": dict(action="offset"), "delta": dict(action="delta", delta=0.5)}.get(
+            action, dict(action=action))
+        env = darc.TaskEnv("reach", goal, num_envs=1, cesn=cesn, **kw)
         env.reset(goal_indices=[0])
-        rewards, tips = [], [env.arms.fingertip[0]]
-        for a in actions:
-            _, r, done, _, info = env.step(a, autoreset=False)
+        rewards, tips, seen = [], [env.arms.fingertip[0]], []
+        for a in script if action != "alone" else [np.zeros((1, 2))] * 2:
+            obs, r, done, _, info = env.step(a, autoreset=False)
             rewards.append(r[0])
             tips.extend(info["tips"][:, 0])
-        assert done[0] and len(tips) == 51
+            seen.append(info["contexts"][:, 0])
+        assert done[0] and len(tips) == 51 and obs.shape == (1, env.obs_dim)
+        assert env.obs_dim == 12 + 2 * (action == "delta")
         # Replay by hand: the same CESN with the context held for 25 steps, the same arm.
         arm = r2d.Reacher2D()
         arm.reset(options={"target": goal[0]})
         cesn.reset(1)
         by_hand, path, tip = [0.0, 0.0], 0.0, arm.fingertip
         for t in range(50):
-            context = goal + darc.CONTEXT_RANGE * actions[t // 25]
+            context = contexts[t // 25]
+            assert np.allclose(seen[t // 25][t % 25], context, rtol=0, atol=1e-15)
             u = cesn.step(context, np.concatenate([arm.q, arm.qdot])[None])[0, 2:]
             arm.step(np.clip(u, -1, 1))
             assert np.allclose(arm.fingertip, tips[t + 1])
@@ -622,8 +645,28 @@ def test_task_env_holds_action_and_rewards_match_hand_computation():
             paid += 1
         assert np.allclose(rewards, by_hand)
         assert np.isclose(info["path_length"][0], path)
-    assert paid == 1      # the CESN alone reaches its training target; the perturbed one misses
+    assert paid >= 1      # the CESN alone reaches its training target
 
+
+def test_context_action_of_the_target_is_the_cesn_alone_and_bad_options_raise():
+    cesn = darc.fit_task_cesn("reach", n_reservoir=60)
+    goals = darc.target_sets("reach")["test"][:6]
+    alone = darc.evaluate(None, "reach", goals, cesn=cesn)
+    box = darc.evaluate(lambda obs: goals / darc.REACH, "reach", goals, cesn=cesn,
+                        env_kw=dict(action="context"))
+    assert np.allclose(box["paths"], alone["paths"], rtol=0, atol=1e-9)
+    assert np.allclose(box["contexts"], goals[:, None], rtol=0, atol=1e-15)
+    # The paper's mapping is TaskEnv's default with a CESN; its box holds the whole workspace.
+    assert darc.TaskEnv("reach", goals, cesn=cesn).action == "context"
+    assert darc.REACH == r2d.L1 + r2d.L2
+    for bad, match in ((dict(action="torque"), "action must be one of"),
+                       (dict(action="delta"), "delta"),
+                       (dict(action="offset", delta=0.5), "delta"),
+                       (dict(action="delta", delta=3.0), "delta")):
+        with pytest.raises(ValueError, match=match):
+            darc.TaskEnv("reach", goals, cesn=cesn, **bad)
+    with pytest.raises(ValueError, match="needs a CESN"):
+        darc.TaskEnv("reach", goals, action="offset")     # the torque baseline has no context
 
 
 def test_collision_penalty_and_circle_terminal_reward_by_hand():
@@ -687,12 +730,18 @@ def test_search_with_a_grid_of_one_phase_returns_the_grids_best():
     grid = np.stack(np.meshgrid(np.linspace(-1, 1, 5), np.linspace(-1, 1, 5)), -1).reshape(-1, 1, 2)
     found = darc.search_contexts("reach", goals, cesn, phases=1, iterations=1, candidates=grid)
     by_hand = np.stack([darc.evaluate(lambda obs, a=a: np.tile(a, (len(goals), 1)), "reach",
-                                      goals, cesn=cesn)["final_distance"] for a in grid[:, 0]])
+                                      goals, cesn=cesn, env_kw=dict(action="offset"))
+                        ["final_distance"] for a in grid[:, 0]])
     assert np.array_equal(found["plan"][:, 0], grid[np.argmin(by_hand, axis=0), 0])
     assert np.allclose(found["final_distance"], by_hand.min(axis=0), atol=1e-9)
     assert found["rollouts"] == len(grid)
     more = darc.search_contexts("reach", goals, cesn, phases=2, population=8, iterations=3)
     assert more["rollouts"] == 24 and np.all(np.abs(more["plan"]) <= 1)
+    # With the paper's mapping the search starts at the CESN alone, a = target / REACH.
+    alone = darc.evaluate(None, "reach", goals, cesn=cesn)["final_distance"]
+    box = darc.search_contexts("reach", goals, cesn, phases=2, population=4, iterations=1,
+                               env_kw=dict(action="context"))
+    assert np.all(box["final_distance"] <= alone + 1e-9)
     for bad in (dict(phases=3), dict(phases=0), dict(population=1), dict(iterations=0),
                 dict(phases=1, candidates=np.zeros((4, 2, 2)))):
         with pytest.raises(ValueError):
@@ -702,7 +751,7 @@ def test_search_with_a_grid_of_one_phase_returns_the_grids_best():
 def test_success_curve_is_recorded_with_the_mean_action_and_ends_at_evaluate():
     sets = darc.target_sets("reach")
     cesn = darc.fit_task_cesn("reach", n_reservoir=60)
-    run = darc.run_model("reach", "darc", 0, 1200, cesn, sets)
+    run = darc.run_model("reach", "darc", 0, "ours", cesn, sets, episodes=1200)
     episodes, successes = np.array(run["curve"]).T
     assert len(episodes) >= 5 and np.all(np.diff(episodes) > 0) and episodes[-1] <= 1200
     assert successes[-1] == np.sum(run["test"]["final_distance"] < darc.SUCCESS_RADIUS)
@@ -713,20 +762,20 @@ def test_success_curve_is_recorded_with_the_mean_action_and_ends_at_evaluate():
 def test_delta_actions_integrate_the_context_and_extend_the_observation():
     cesn = darc.fit_task_cesn("reach", n_reservoir=60)
     goals = darc.target_sets("reach")["test"][:4]
-    env = darc.TaskEnv("reach", goals, num_envs=4, cesn=cesn, delta=0.25, time=True)
+    env = darc.TaskEnv("reach", goals, num_envs=4, cesn=cesn, action="delta", delta=0.25,
+                       time_left=True)
     obs, _ = env.reset(goal_indices=np.arange(4))
     assert obs.shape == (4, r2d.OBS_DIM + 3) and np.allclose(obs[:, -1], 1.0)
     obs, *_ = env.step(np.full((4, 2), 0.8), autoreset=False)
     assert np.allclose(env.offset, 0.2) and np.allclose(obs[:, 12:14], 0.2)
     assert np.allclose(obs[:, -1], 0.5)
-    zero = darc.evaluate(None, "reach", goals, cesn=cesn, env_kw=dict(delta=0.25, time=True))
+    zero = darc.evaluate(lambda obs: np.zeros((4, 2)), "reach", goals, cesn=cesn,
+                         env_kw=dict(action="delta", delta=0.25, time_left=True))
     alone = darc.evaluate(None, "reach", goals, cesn=cesn)
     assert np.allclose(zero["paths"], alone["paths"])       # a = 0 is the CESN alone here too
-    for bad in (dict(delta=0.0), dict(delta=3.0)):
+    for bad in (0.0, 3.0):
         with pytest.raises(ValueError, match="delta"):
-            darc.TaskEnv("reach", goals, cesn=cesn, **bad)
-    with pytest.raises(ValueError, match="delta"):
-        darc.TaskEnv("reach", goals, delta=0.25)            # the torque baseline has no context
+            darc.TaskEnv("reach", goals, cesn=cesn, action="delta", delta=bad)
 
 
 def test_focus_draws_unsolved_goals_more_and_tracks_success():
@@ -748,34 +797,13 @@ def test_focus_draws_unsolved_goals_more_and_tracks_success():
             darc.TaskEnv("reach", goals, focus=bad)
 
 
-def test_warm_start_clones_the_search_and_counts_its_episodes():
-    cesn = darc.fit_task_cesn("reach", n_reservoir=60)
-    goals = darc.target_sets("reach")["test"][:8]
-    search = dict(phases=2, population=4, iterations=2)
-    env_kw = dict(delta=1.0, time=True)
-    found = darc.search_contexts("reach", goals, cesn, seed=0, env_kw=env_kw, **search)
-    agent = ppo.PPO(15, 2, seed=0, **darc.PPO_CONFIGS["short"])
-    spent = darc.warm_start(agent, "reach", goals, cesn, env_kw, seed=0, **search)
-    assert spent == 8 * (8 + 1)
-    solved = found["final_distance"] < darc.SUCCESS_RADIUS
-    assert solved.any()
-    err = agent.act(found["obs"][solved].reshape(-1, 15)) - found["actions"][solved].reshape(-1, 2)
-    assert np.mean(err ** 2) < 0.1 * np.mean(found["actions"][solved] ** 2)
-    _, history = darc.train("reach", goals, 300, cesn=cesn, log_every=0, env_kw=env_kw,
-                            warm=search)
-    assert history[0]["episodes"] > spent and history[-1]["episodes"] <= 300
-    with pytest.raises(ValueError, match="spent"):
-        darc.train("reach", goals, spent, cesn=cesn, env_kw=env_kw, warm=search)
-    with pytest.raises(ValueError, match="CESN"):
-        darc.train("reach", goals, 300, warm=search)
-
-
 def test_load_trained_reproduces_the_committed_reaching_success(tmp_path):
     # Evaluated as in the run: a fresh process whose BLAS has one thread, like each worker.
     code = ("import json, numpy as np, darc; t = darc.load_trained('reach'); "
             "goals = darc.target_sets('reach')['test']; "
-            "print(sum(int(np.sum(darc.evaluate(a.act, 'reach', goals, cesn=t['cesn'], "
-            "env_kw=t['darc_env'])['final_distance'] < darc.SUCCESS_RADIUS)) for a in t['darc']))")
+            "print(sum(int(np.sum(darc.evaluate(a.act, 'reach', goals, cesn=c, "
+            "env_kw=t['env']['darc'])['final_distance'] < darc.SUCCESS_RADIUS)) "
+            "for a, c in zip(t['darc'], t['cesn'])))")
     one = {name: "1" for name in darc.BLAS_THREADS}
     run = subprocess.run([sys.executable, "-c", code], cwd=HERE, capture_output=True, text=True,
                          env={**os.environ, **one}, timeout=300)
@@ -795,7 +823,8 @@ def test_animate_writes_a_gif_with_the_frames_asked_for(tmp_path):
     cesn = darc.fit_task_cesn("reach", n_reservoir=60)
     goals = darc.target_sets("reach")["test"][:2]
     results = {"pd": darc.evaluate_pd("reach", goals),
-               "darc": darc.evaluate(lambda obs: np.full((2, 2), 0.5), "reach", goals, cesn=cesn)}
+               "darc": darc.evaluate(lambda obs: np.full((2, 2), 0.5), "reach", goals, cesn=cesn,
+                                     env_kw=dict(action="offset"))}
     assert results["darc"]["contexts"].shape == (2, 50, 2)
     assert np.allclose(results["darc"]["contexts"], goals[:, None] + 0.1)
     n = darc.animate("reach", results, goals, str(tmp_path / "a.gif"), episodes=(0, 1), stride=5)
@@ -844,6 +873,40 @@ def test_darc_all_quick_runs_end_to_end(tmp_path):
     bad = subprocess.run([sys.executable, "darc.py", "reach", "--episodes", "0"], cwd=HERE,
                          capture_output=True, text=True)
     assert bad.returncode != 0 and "must be positive" in bad.stderr
+
+
+def test_paper_protocol_quick_run_records_its_settings_and_models_choose(tmp_path):
+    out = tmp_path / "paper"
+    run = subprocess.run([sys.executable, "darc.py", "all", "--quick", "--protocol", "paper",
+                          "--out", str(out)], cwd=HERE, capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    for task, entry in summary.items():
+        settings = entry["settings"]
+        assert settings["protocol"] == "paper" and entry["seconds"] > 0
+        assert set(entry) >= {"pd", "cesn", "darc", "ppo"} and "ppo_k1" not in entry
+        assert settings["darc"]["env_kw"] == {"action": "context"}
+        assert settings["ppo"]["ppo_kw"]["epochs"] == 100
+        assert settings["darc"]["ppo_kw"]["rollout_steps"] == 2000
+        assert settings["augment"] == (None if task == "reach" else "paper")
+        assert settings["feedback"] == (task != "reach")
+        assert darc.load_trained(task, str(out))["protocol"] == "paper"
+    assert darc.PROTOCOLS["paper"]["obstacle"]["ppo"]["episodes"] == 200_000
+    # --models runs only what it names
+    only = tmp_path / "only"
+    run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", "--models",
+                          "cesn,darc", "--out", str(only)], cwd=HERE, capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    reach = json.loads((only / "summary.json").read_text())["reach"]
+    assert {m for m in reach if m in darc.MODELS} == {"cesn", "darc"}
+    assert reach["settings"]["models"] == ["cesn", "darc"]
+    assert set(darc.load_trained("reach", str(only))) >= {"darc"}
+    for bad in (["--models", "darc,sac"], ["--models", ""], ["--protocol", "mine"]):
+        run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", *bad], cwd=HERE,
+                             capture_output=True, text=True, timeout=60)
+        assert run.returncode != 0 and ("--models" in run.stderr or "--protocol" in run.stderr)
 
 
 def test_demo_notebook_runs_headless_in_quick_mode(tmp_path):

@@ -1,0 +1,71 @@
+"""The search bound at several strengths, outside `python darc.py` (a strong search on the
+obstacle task takes minutes per seed): for each seed's CESN of a protocol, the targets of the
+test and held-out sets that darc.search_contexts brings within 1 cm with no collision step.
+Appends one JSON line per seed, set and strength to LOG and prints the table of LOG.
+
+    python experiments/search_bound.py PROTOCOL TASK LOG [--seeds N]
+        [--strength PHASES,POPULATION,ITERATIONS ...]"""
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+import darc  # noqa: E402  (the project's root, one folder up)
+
+
+def job(protocol, task, seed, part, phases, population, iterations):
+    t0 = time.perf_counter()
+    cesn = darc.protocol_cesn(protocol, task, seed)
+    found = darc.search_contexts(task, darc.target_sets(task)[part], cesn, phases=phases,
+                                 population=population, iterations=iterations, seed=seed)
+    ok = (found["final_distance"] < darc.SUCCESS_RADIUS) & (found["collision_steps"] == 0)
+    return {"protocol": protocol, "task": task, "seed": seed, "set": part, "phases": phases,
+            "population": population, "iterations": iterations, "success": int(ok.sum()),
+            "n": len(ok), "seconds": round(time.perf_counter() - t0, 1)}
+
+
+def run_job(args):     # imap_unordered passes one argument
+    return job(*args)
+
+
+def table(rows):
+    """One markdown row per protocol, task and strength: test and held-out, summed over seeds."""
+    keys = sorted({(r["protocol"], r["task"], r["phases"], r["population"], r["iterations"])
+                   for r in rows})
+    out = ["| protocol | task | search | seeds | test | held-out | s per set |",
+           "| --- | --- | --- | --- | --- | --- | --- |"]
+    for key in keys:
+        mine = [r for r in rows if (r["protocol"], r["task"], r["phases"], r["population"],
+                                    r["iterations"]) == key]
+        score = {part: [r for r in mine if r["set"] == part] for part in ("test", "heldout")}
+        cells = [f"{sum(r['success'] for r in v)}/{sum(r['n'] for r in v)}"
+                 for v in score.values()]
+        out.append(f"| {key[0]} | {key[1]} | {key[2]} phases, {key[3]} x {key[4]} | "
+                   f"{len(score['test'])} | {cells[0]} | {cells[1]} | "
+                   f"{np.mean([r['seconds'] for r in mine]):.0f} |")
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("protocol", choices=tuple(darc.PROTOCOLS))
+    parser.add_argument("task", choices=("reach", "obstacle"))
+    parser.add_argument("log")
+    parser.add_argument("--seeds", type=int, default=None, help="default: the protocol's")
+    parser.add_argument("--strength", nargs="+", default=["4,16,10"],
+                        help="PHASES,POPULATION,ITERATIONS (default 4,16,10, the run's)")
+    args = parser.parse_args()
+    seeds = args.seeds or darc.PROTOCOLS[args.protocol][args.task]["seeds"]
+    strengths = [tuple(int(v) for v in s.split(",")) for s in args.strength]
+    jobs = [(args.protocol, args.task, seed, part, *st) for st in strengths
+            for seed in range(seeds) for part in ("test", "heldout")]
+    with darc.worker_pool(2) as pool:
+        for out in pool.imap_unordered(run_job, jobs):      # logged as each search ends
+            with open(args.log, "a") as f:
+                f.write(json.dumps(out) + "\n")
+    with open(args.log) as f:
+        print(table([json.loads(line) for line in f]))

@@ -1,0 +1,86 @@
+"""Stage-2 settings, measured: train one model per config and seed (two at a time; each seed
+with its own CESN, as in `python darc.py`), append its test and held-out results to a
+JSON-lines log as it ends, then print the log's table for the configs asked for.
+
+    python experiments/sweep_stage2.py TASK LOG CONFIG [CONFIG ...] [--seeds N]
+
+A config is one model of a protocol with some of its settings changed (CONFIGS); the run is
+darc.run_model's, so a config without changes is the protocol's own model."""
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+import darc  # noqa: E402  (the project's root, one folder up)
+
+# name: protocol and model, and what changes (episodes, TaskEnv options env, PPO settings ppo).
+CONFIGS = {
+    # The torque baseline's initial exploration in `ours` (DARC's: -1.5, -2, -3 by task).
+    "ppo": dict(protocol="ours", model="ppo"),
+    "ppo_std-0.5": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-0.5)),
+    "ppo_std-1": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-1.0)),
+    "ppo_std-1.5": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-1.5)),
+    # The paper's PPO, read two ways ("a batch of 2000 transitions ... used to update ... over
+    # 100 epochs"): 100 full-batch steps (the protocol's) or 100 passes of minibatches of 64;
+    # and 64 units a layer instead of 32. At 15,000 episodes, against the protocol's model.
+    "paper_darc_15k": dict(protocol="paper", model="darc", episodes=15_000),
+    "paper_darc_15k_mb64": dict(protocol="paper", model="darc", episodes=15_000,
+                                ppo=dict(minibatch_size=64)),
+    "paper_darc_15k_h64": dict(protocol="paper", model="darc", episodes=15_000,
+                               ppo=dict(hidden=(64, 64))),
+}
+
+
+def job(task, name, seed):
+    c = CONFIGS[name]
+    cesn = darc.protocol_cesn(c["protocol"], task, seed) if c["model"] == "darc" else None
+    run = darc.run_model(task, c["model"], seed, c["protocol"], cesn, darc.target_sets(task),
+                         episodes=c.get("episodes"), env_kw=c.get("env"), ppo_kw=c.get("ppo"))
+    s = darc.summarize(task, [run])[c["model"]]
+    score = lambda part: (s["tracking_error_mean"] if task == "circle" else s["success"]) \
+        if part == "test" else s.get("heldout_success")
+    return {"task": task, "config": name, "seed": seed, "episodes": run["episodes"],
+            "seconds": round(run["seconds"], 1), "test": score("test"),
+            "test_collision_steps": s["collision_steps"], "heldout": score("heldout"),
+            "heldout_collision_steps": s.get("heldout_collision_steps")}
+
+
+def run_job(args):     # imap_unordered passes one argument
+    return job(*args)
+
+
+def table(task, rows, names):
+    """One markdown row per config: seeds, episodes, test and held-out, collision steps, s/run."""
+    out = []
+    for name in names:
+        mine = [r for r in rows if r["config"] == name and r["task"] == task]
+        if not mine:
+            continue
+        if task == "circle":
+            score = f"{np.mean([r['test'] for r in mine]) * 1000:.2f} mm | -"
+        else:
+            score = (f"{sum(r['test'] for r in mine)}/{64 * len(mine)} | "
+                     f"{sum(r['heldout'] for r in mine)}/{64 * len(mine)}")
+        out.append(f"| {task} | {name} | {len(mine)} | {mine[0]['episodes']} | {score} | "
+                   f"{sum(r['test_collision_steps'] for r in mine)} | "
+                   f"{np.mean([r['seconds'] for r in mine]):.0f} |")
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("task", choices=tuple(darc.TASKS))
+    parser.add_argument("log")
+    parser.add_argument("configs", nargs="+", choices=tuple(CONFIGS))
+    parser.add_argument("--seeds", type=int, default=4)
+    args = parser.parse_args()
+    with darc.worker_pool(2) as pool:
+        jobs = [(args.task, name, s) for name in args.configs for s in range(args.seeds)]
+        for out in pool.imap_unordered(run_job, jobs):      # logged as each run ends
+            with open(args.log, "a") as f:
+                f.write(json.dumps(out) + "\n")
+    with open(args.log) as f:
+        print(table(args.task, [json.loads(line) for line in f], args.configs))
