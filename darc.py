@@ -203,6 +203,8 @@ class CESN:
     def load(cls, path):
         try:
             data = np.load(path, allow_pickle=False)
+            if str(data["format"]) == "darc.CESN/1":
+                return cls._load_v1(data)
             if str(data["format"]) != "darc.CESN/2":
                 raise KeyError("format")
             cesn = cls(**json.loads(str(data["config"])))
@@ -217,6 +219,17 @@ class CESN:
                 raise ValueError(f"{path}: {name} has shape {value.shape}, expected "
                                  f"{shapes[name]} for {cesn.config}")
             setattr(cesn, name, value)
+        return cesn
+
+    @classmethod
+    def _load_v1(cls, data):
+        """A file of the first format, which stored every weight (results/ of commit 128048c)."""
+        W_out, W_c, W_f, W_u = data["W_out"], data["W_c"], data["W_f"], data["W_u"]
+        cesn = cls(W_c.shape[1], W_f.shape[1], W_out.shape[0], W_u.shape[1],
+                   n_reservoir=data["W_x"].shape[0], leak=float(data["alpha"]),
+                   ridge=float(data["ridge"]))
+        for name in ("W_x", "W_c", "W_f", "W_u", "W_b") + cls._FITTED:
+            setattr(cesn, name, data[name])
         return cesn
 
     def _stack(self, demos, augment):
@@ -844,6 +857,15 @@ def load_trained(task, directory="results"):
     except (OSError, ValueError) as e:
         raise ValueError(f"no trained models for {task!r} in {models} ({e}); "
                          f"`python darc.py {task}` writes them") from None
+    if manifest.get("format") == "darc.trained/1" and manifest.get("task") == task:
+        # results/ of commit 128048c: one CESN (seed 0) shared by every training seed.
+        old = manifest["darc_env"]       # its options: delta=d, time=True, focus=f
+        darc_env = {"action": "delta" if "delta" in old else "offset", "delta": old.get("delta"),
+                    "time_left": old.get("time", False), "focus": old.get("focus", 0.0)}
+        manifest.update(cesn=[manifest["cesn"]] * len(manifest["files"]["darc"]),
+                        env={"darc": darc_env, "ppo": manifest["ppo_env"],
+                             "ppo_k1": {}}, k={"darc": None, "ppo": None, "ppo_k1": 1},
+                        protocol="ours (commit 128048c)", format=TRAINED_FORMAT)
     if manifest.get("format") != TRAINED_FORMAT or manifest.get("task") != task:
         raise ValueError(f"{models}/{task}.json was written by another version of darc.py "
                          f"(format {manifest.get('format')!r}, expected {TRAINED_FORMAT!r})")
