@@ -490,9 +490,11 @@ def evaluate(agent, make_env, seeds):
     return float(np.mean(got)), float(np.mean(best))
 
 
-def time_update(batch=2048, epochs=10, minibatch=64, obs_dim=17, act_dim=6, repeats=3):
-    """Seconds for one PPO update (batch transitions, epochs passes, 64-64 networks)."""
-    agent = PPO(obs_dim, act_dim, rollout_steps=batch, epochs=epochs, minibatch_size=minibatch)
+def time_update(batch=2048, epochs=10, minibatch=64, obs_dim=17, act_dim=6, repeats=3,
+                hidden=(64, 64), dtype="float64"):
+    """Seconds for one PPO update (batch transitions, epochs passes), the median of repeats."""
+    agent = PPO(obs_dim, act_dim, rollout_steps=batch, epochs=epochs, minibatch_size=minibatch,
+                hidden=hidden, dtype=dtype)
     rng = np.random.default_rng(0)
     obs, act = rng.standard_normal((batch, obs_dim)), rng.standard_normal((batch, act_dim))
     logp, adv, ret = -rng.random(batch), rng.standard_normal(batch), rng.standard_normal(batch)

@@ -23,6 +23,12 @@ CONFIGS = {
     "ppo_std-0.5": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-0.5)),
     "ppo_std-1": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-1.0)),
     "ppo_std-1.5": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-1.5)),
+    # DARC's action as the context itself (the paper's, on the reach box) or as an offset from
+    # the target, both with ours' PPO settings and uniform goals, no delta, no time left.
+    "darc_context_uniform": dict(protocol="ours", model="darc", env=dict(
+        action="context", delta=None, time_left=False, focus=0.0)),
+    "darc_offset_uniform": dict(protocol="ours", model="darc", env=dict(
+        action="offset", delta=None, time_left=False, focus=0.0)),
     # The paper's PPO, read two ways ("a batch of 2000 transitions ... used to update ... over
     # 100 epochs"): 100 full-batch steps (the protocol's) or 100 passes of minibatches of 64;
     # and 64 units a layer instead of 32. At 15,000 episodes, against the protocol's model.
