@@ -200,6 +200,7 @@ def _check_rows(name, v, num_envs, n=2):
 
 LINK, SENSOR = 1, 2          # pymunk collision types of the links and the obstacle sensors
 ARM_SPACING = 0.5            # m between neighbouring bases: more than an arm's reach, twice
+FEW_ARMS = 4                 # up to this many arms, torques are applied body by body
 _FIELDS = pymunk.batch.BodyFields
 # Joint values from link values, (link 1, link 2) @ _LINK_TO_JOINT = (q1, q2 = link 2 - link 1),
 # and body torques from joint torques, (j1, j2) @ _JOINT_TO_LINK = (j1 - j2, j2): a joint
@@ -325,14 +326,40 @@ class Reacher2DVec:
         if self._arm_of[link] == self._arm_of[sensor]:
             self._touching[self._arm_of[link]] += change
 
+    # -- torques -------------------------------------------------------------------------
+    # A joint torque minus the joint's viscous damping, applied equally and oppositely to the
+    # two bodies it joins (the base is static). The damping is applied here and not by pymunk:
+    # its DampedRotarySpring damps with the links' own inertias only, ignoring the joints, and
+    # under-damps by ~15 % at these step sizes. Many arms read their velocities and write their
+    # torques in one pymunk.batch call each; a few arms body by body, which costs less than
+    # those calls for one arm. Both give the same numbers, bit for bit (a test checks).
+    def _apply_batched(self, tau):
+        self._omega_buf.clear()
+        pymunk.batch.get_space_bodies(self.space, _FIELDS.ANGULAR_VELOCITY, self._omega_buf)
+        qdot = np.frombuffer(self._omega_buf.float_buf(), float)[self._rows] @ _LINK_TO_JOINT
+        self._torque[self._rows] = (tau - self.damping * qdot) @ _JOINT_TO_LINK
+        pymunk.batch.set_space_bodies(self.space, _FIELDS.TORQUE, self._torque_buf)
+
+    def _apply_one_by_one(self, tau):
+        c = self.damping
+        for (upper, fore), (t1, t2) in zip(self.links, tau):
+            w1 = upper.angular_velocity
+            j1, j2 = t1 - c * w1, t2 - c * (fore.angular_velocity - w1)
+            upper.torque, fore.torque = j1 - j2, j2
+
     # -- state ---------------------------------------------------------------------------
     def _read_state(self):
         """Joint angles and velocities and the fingertip of every arm, from one batch call."""
-        self._state_buf.clear()
-        pymunk.batch.get_space_bodies(self.space, self._STATE, self._state_buf)
-        rec = np.frombuffer(self._state_buf.float_buf(), float).reshape(-1, self._stride)
-        rec = rec[self._rows]                                   # (n, 2 links, fields)
-        angle, pos, omega = self._cols
+        if self.num_envs <= FEW_ARMS:     # body by body, as in _apply_one_by_one
+            rec = np.array([[(b.angle, *b.position, b.angular_velocity) for b in arm]
+                            for arm in self.links])             # (n, 2 links, fields)
+            angle, pos, omega = 0, 1, 3
+        else:
+            self._state_buf.clear()
+            pymunk.batch.get_space_bodies(self.space, self._STATE, self._state_buf)
+            rec = np.frombuffer(self._state_buf.float_buf(), float).reshape(-1, self._stride)
+            rec = rec[self._rows]
+            angle, pos, omega = self._cols
         self._q = rec[..., angle] @ _LINK_TO_JOINT              # link angles -> joint angles
         self._qdot = rec[..., omega] @ _LINK_TO_JOINT
         a = rec[:, 1, angle]
@@ -415,16 +442,13 @@ class Reacher2DVec:
         if not np.all(np.isfinite(a)):
             raise ValueError(f"actions must be finite, got {a.tolist()}")
         tau = GEAR * np.clip(a, -1.0, 1.0)
-        h, c, rows = self.dt / self.substeps, self.damping, self._rows
+        apply = self._apply_one_by_one if self.num_envs <= FEW_ARMS else self._apply_batched
+        if self.num_envs <= FEW_ARMS:
+            tau = tau.tolist()
+        h = self.dt / self.substeps
         for _ in range(self.substeps):
             # pymunk clears body torques after every step, so apply them every substep.
-            # Damping is applied here too: pymunk's DampedRotarySpring damps with the links' own
-            # inertias only, ignoring the joints, and under-damps by ~15 % at these step sizes.
-            self._omega_buf.clear()
-            pymunk.batch.get_space_bodies(self.space, _FIELDS.ANGULAR_VELOCITY, self._omega_buf)
-            qdot = np.frombuffer(self._omega_buf.float_buf(), float)[rows] @ _LINK_TO_JOINT
-            self._torque[rows] = (tau - c * qdot) @ _JOINT_TO_LINK
-            pymunk.batch.set_space_bodies(self.space, _FIELDS.TORQUE, self._torque_buf)
+            apply(tau)
             self.space.step(h)
         self._read_state()
         if self.render_mode is not None:

@@ -240,6 +240,19 @@ def test_reset_with_a_seed_replays_a_fresh_env_bit_for_bit():
     assert np.array_equal(first[20:, 12:24], after)
 
 
+def test_few_arms_body_by_body_give_the_batched_numbers_bit_for_bit(monkeypatch):
+    rng = np.random.default_rng(4)
+    q, actions = rng.uniform(-np.pi, np.pi, (3, 2)), rng.uniform(-1.2, 1.2, (200, 3, 2))
+    runs = []
+    for few in (r2d.FEW_ARMS, 0):           # 3 arms body by body, then through pymunk.batch
+        monkeypatch.setattr(r2d, "FEW_ARMS", few)
+        vec = r2d.Reacher2DVec(3, obstacle=OBSTACLE)
+        vec.reset(options={"q": q, "target": (0.1, 0.1)})
+        runs.append([np.hstack([o.ravel(), i["collision"]]) for o, _, _, _, i in
+                     (vec.step(a) for a in actions)])
+    assert np.array_equal(runs[0], runs[1]) and np.sum(np.array(runs[0])[:, -3:]) > 0
+
+
 def test_vector_env_partial_reset_keeps_the_other_arms():
     vec = r2d.Reacher2DVec(4, seed=0)
     vec.reset(seed=0)
