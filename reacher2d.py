@@ -225,7 +225,8 @@ class Reacher2DVec:
     pairs the links of two arms, and its own obstacle sensor; all positions it reports are
     relative to its base. Per substep one pymunk.batch call reads the link velocities of every
     arm and one writes their torques, so the Python cost of a step does not grow with the
-    number of arms. Collisions come from a collision handler: pymunk calls it only when a link
+    number of arms (up to FEW_ARMS arms are read and written body by body, which is cheaper for
+    so few, with the same numbers). Collisions come from a collision handler: pymunk calls it only when a link
     starts or stops touching its arm's sensor."""
 
     def __init__(self, num_envs, obstacle=None, damping=DAMPING, dt=DT, substeps=SUBSTEPS,
@@ -349,7 +350,8 @@ class Reacher2DVec:
 
     # -- state ---------------------------------------------------------------------------
     def _read_state(self):
-        """Joint angles and velocities and the fingertip of every arm, from one batch call."""
+        """Joint angles and velocities and the fingertip of every arm (one batch call for many
+        arms)."""
         if self.num_envs <= FEW_ARMS:     # body by body, as in _apply_one_by_one
             rec = np.array([[(b.angle, *b.position, b.angular_velocity) for b in arm]
                             for arm in self.links])             # (n, 2 links, fields)
@@ -442,9 +444,10 @@ class Reacher2DVec:
         if not np.all(np.isfinite(a)):
             raise ValueError(f"actions must be finite, got {a.tolist()}")
         tau = GEAR * np.clip(a, -1.0, 1.0)
-        apply = self._apply_one_by_one if self.num_envs <= FEW_ARMS else self._apply_batched
         if self.num_envs <= FEW_ARMS:
-            tau = tau.tolist()
+            apply, tau = self._apply_one_by_one, tau.tolist()
+        else:
+            apply = self._apply_batched
         h = self.dt / self.substeps
         for _ in range(self.substeps):
             # pymunk clears body torques after every step, so apply them every substep.
