@@ -561,10 +561,9 @@ def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, log_eve
 # ---------------------------------------------------------------------------------------
 DEMO_REGION = ((0.08, 0.18), (-20.0, 110.0))   # radius (m), angle (deg): demonstrated + margin
 CIRCLE_CENTER, CIRCLE_RADIUS = np.array([0.0, 0.11]), 0.07
-# Size, radius, leak and scales chosen on the reaching task's closed loop (README: a small
-# sweep); the ridge on stage 2: a strong ridge gives a smoother readout, whose closed loop the
-# RL module can steer. With ridge 1e-2 -> 1, DARC reached 7 -> 28 of the obstacle task's 64
-# test targets and 57 -> 55 of reaching's (one seed each, 5000 and 20000 episodes).
+# Size, radius, leak and scales chosen on the reaching task's closed loop, the ridge on stage 2
+# (a strong ridge gives a smoother readout, whose closed loop the RL module can steer): the
+# research record, docs/research.md, has the measurements.
 CESN_CONFIG = dict(n_reservoir=300, spectral_radius=0.5, leak=1.0, context_scale=0.3,
                    feedback_scale=0.3, ridge=1.0)
 
@@ -686,11 +685,7 @@ PROTOCOLS = {
                        darc=dict(episodes=30_000, env=dict(action="context"), ppo="paper"),
                        ppo=dict(episodes=30_000, env={}, ppo="paper")),
     },
-    # Each change measured over 4 seeds (README: the levers): the action as a change of the
-    # offset, with the offset and the time left observed, took the obstacle task from 126/256
-    # to 181/256 test targets (5,000 -> 15,000 episodes) and reaching from 217 to 223/256
-    # (held-out 188 -> 210/256); drawing the goals not yet solved more often (focus 0.75) then
-    # gave 203/256 (held-out 171/256) and 233/256 (228/256). On the circle neither helped.
+    # Each change was measured over 4 seeds (docs/research.md, the levers).
     "ours": {
         "num_envs": 64,
         "reach": dict(seeds=2, feedback=True, augment="relabel", search=dict(phases=2),
@@ -743,10 +738,12 @@ def model_settings(protocol, task, model, quick=False):
                 num_envs=PROTOCOLS[protocol]["num_envs"])
 
 
-def protocol_cesn(protocol, task, seed):
-    """Stage 1 of a protocol for one training seed: the CESN fitted with that seed."""
+def protocol_cesn(protocol, task, seed, **config):
+    """Stage 1 of a protocol for one training seed: the CESN fitted with that seed (config
+    overrides CESN_CONFIG's entries)."""
     spec = PROTOCOLS[protocol][task]
-    return fit_task_cesn(task, seed, feedback=spec["feedback"], augment=spec["augment"])
+    return fit_task_cesn(task, seed, feedback=spec["feedback"], augment=spec["augment"],
+                         **config)
 
 
 # ---------------------------------------------------------------------------------------
@@ -953,7 +950,7 @@ def comparison_table(task, summaries):
         hits = f", {s['collision_steps']} collision steps" if s["collision_steps"] else ""
         return f"{s['success']}/{s['n']}{held}{hits}"
     names = list(summaries)
-    rows = ["| model | the paper | " + " | ".join(f"`{p}`" for p in names) + " |",
+    rows = ["| model | the paper | " + " | ".join(f"`--protocol {p}`" for p in names) + " |",
             "|" + " --- |" * (2 + len(names))]
     for model in MODELS:
         if any(model in summaries[p] for p in names):
