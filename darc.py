@@ -21,6 +21,9 @@ import reacher2d as r2d
 # ---------------------------------------------------------------------------------------
 # Stage 1: the Context-based Echo State Network (paper Section 3.1)
 # ---------------------------------------------------------------------------------------
+N_PCS = 16     # principal directions of the reservoir state that fit() keeps
+
+
 class CESN:
     """A leaky-tanh reservoir driven by context c, feedback f and input u, with a linear readout.
 
@@ -62,6 +65,7 @@ class CESN:
         self.alpha, self.ridge = float(leak), float(ridge)
         # Affine maps of context and feedback to [-1, 1], set by fit().
         self.c_center, self.c_half = np.zeros(n_context), np.ones(n_context)
+        self.pc_mean = self.pcs = None     # the states' principal directions, set by fit()
         self.f_center, self.f_half = np.zeros(n_feedback), np.ones(n_feedback)
         self.x = np.zeros((1, n_reservoir))
 
@@ -185,13 +189,18 @@ class CESN:
                 YXt += Y[:, t].T @ X
         # Eq. 3 without an inverse: solve (X X^T + ridge I) W_out^T = X Y^T.
         self.W_out = np.linalg.solve(XXt + self.ridge * np.eye(n), YXt.T).T
+        # The states' leading principal directions, from the same sums (X's first row is 1):
+        # TaskEnv(pcs=m) shows the policy the state's coordinates along the first m.
+        self.pc_mean = XXt[0, 1:] / XXt[0, 0]
+        covariance = XXt[1:, 1:] / XXt[0, 0] - np.outer(self.pc_mean, self.pc_mean)
+        self.pcs = np.linalg.eigh(covariance)[1][:, ::-1][:, :N_PCS].T
         self.reset()
         return self
 
     # -- saving --------------------------------------------------------------------------
     # The fixed weights follow from the configuration and its seed; what fit() computed is
     # stored (its last digits depend on the BLAS's thread count, so it is not refitted).
-    _FITTED = ("W_out", "c_center", "c_half", "f_center", "f_half")
+    _FITTED = ("W_out", "c_center", "c_half", "f_center", "f_half", "pc_mean", "pcs")
 
     def save(self, path):
         if self.W_out is None:
@@ -208,12 +217,15 @@ class CESN:
             if str(data["format"]) != "darc.CESN/2":
                 raise KeyError("format")
             cesn = cls(**json.loads(str(data["config"])))
-            fitted = {name: data[name] for name in cls._FITTED}
+            optional = ("pc_mean", "pcs")     # files fitted before they were kept lack them
+            fitted = {name: data[name] for name in cls._FITTED
+                      if name in data or name not in optional}
         except (KeyError, ValueError, TypeError, OSError) as e:
             raise ValueError(f"{path} is not a file written by CESN.save ({e})") from None
         shapes = {"W_out": (cesn.n_output, cesn.n_reservoir + 1), "c_center": (cesn.n_context,),
                   "c_half": (cesn.n_context,), "f_center": (cesn.n_feedback,),
-                  "f_half": (cesn.n_feedback,)}
+                  "f_half": (cesn.n_feedback,), "pc_mean": (cesn.n_reservoir,),
+                  "pcs": (min(N_PCS, cesn.n_reservoir), cesn.n_reservoir)}
         for name, value in fitted.items():
             if value.shape != shapes[name]:
                 raise ValueError(f"{path}: {name} has shape {value.shape}, expected "
@@ -228,7 +240,8 @@ class CESN:
         cesn = cls(W_c.shape[1], W_f.shape[1], W_out.shape[0], W_u.shape[1],
                    n_reservoir=data["W_x"].shape[0], leak=float(data["alpha"]),
                    ridge=float(data["ridge"]))
-        for name in ("W_x", "W_c", "W_f", "W_u", "W_b") + cls._FITTED:
+        for name in ("W_x", "W_c", "W_f", "W_u", "W_b", "W_out", "c_center", "c_half",
+                     "f_center", "f_half"):
             setattr(cesn, name, data[name])
         return cesn
 
@@ -304,8 +317,10 @@ class TaskEnv:
     (ACTIONS), held for k control steps while the CESN drives the arm with its torque outputs.
     Without one (the PPO baseline) the action is the torque, held for k steps. The observation
     is the paper's state [cos q, sin q, q, qdot, p_target, p_tip] (reacher2d's order), plus the
-    offset for "delta" and, with time_left=True, the share of the episode left; the reward of
-    one decision is the task's reward summed over its k steps. Episodes end at the task's
+    offset for "delta", with time_left=True the share of the episode left, with readout=True
+    the CESN's output y(t) (4 numbers) and with pcs=m the reservoir state's coordinates along
+    its first m principal directions (the paper allows the reservoir state in the state of
+    stage 2); the reward of one decision is the task's reward summed over its k steps. Episodes end at the task's
     horizon (terminated: the task is finite-horizon and pays its terminal reward there) and
     restart at once with a new target (same-step autoreset, the last observation in
     info["final_obs"]).
@@ -316,7 +331,7 @@ class TaskEnv:
     goal once."""
 
     def __init__(self, task, goals, num_envs=16, cesn=None, k=None, seed=0, action=None,
-                 delta=None, time_left=False, focus=0.0):
+                 delta=None, time_left=False, focus=0.0, readout=False, pcs=0):
         if cesn is None and action is not None:
             raise ValueError(f"action={action!r} needs a CESN: without one the action is the "
                              "torque")
@@ -329,9 +344,15 @@ class TaskEnv:
                              f"got action={action!r}, delta={delta!r}")
         if not 0 <= focus < 1:
             raise ValueError(f"focus must be in [0, 1), got {focus!r}")
+        if (readout or pcs) and (cesn is None or (pcs and (cesn.pcs is None
+                                                           or not 0 < pcs <= len(cesn.pcs)))):
+            raise ValueError(f"readout=True and pcs (1 to {N_PCS}) show a fitted CESN's state, "
+                             f"got readout={readout!r}, pcs={pcs!r}")
+        self.readout, self.pcs = bool(readout), int(pcs)
         self.action, self.delta = action, delta
         self.time_left, self.focus = bool(time_left), float(focus)
-        self.obs_dim = r2d.OBS_DIM + 2 * (action == "delta") + self.time_left
+        self.obs_dim = (r2d.OBS_DIM + 2 * (action == "delta") + self.time_left
+                        + 4 * self.readout + self.pcs)
         self.task = TASKS[task] if isinstance(task, str) else task
         self.steps, self.k = self.task["steps"], k or self.task["k"]
         if self.steps % self.k:
@@ -373,6 +394,10 @@ class TaskEnv:
         parts = [np.cos(q), np.sin(q), q, self.arms.qdot, goal, self.arms.fingertip]
         parts += [self.offset] * (self.action == "delta")
         parts += [(1.0 - self.t / self.steps)[:, None]] * self.time_left
+        if self.readout:    # the CESN's last output: its predicted tip and its torques
+            parts.append(self.cesn.readout(self.cesn.x))
+        if self.pcs:
+            parts.append((self.cesn.x - self.cesn.pc_mean) @ self.cesn.pcs[:self.pcs].T)
         return np.hstack(parts)
 
     def context(self, a, goal):

@@ -16,8 +16,18 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 import darc  # noqa: E402  (the project's root, one folder up)
 
-# name: protocol and model, and what changes (episodes, TaskEnv options env, PPO settings ppo).
+# name: protocol and model, and what changes (episodes, TaskEnv options env, PPO settings ppo,
+# CESN settings cesn).
 CONFIGS = {
+    "darc": dict(protocol="ours", model="darc"),
+    # What the policy sees of the reservoir: the CESN's output, or the state's first principal
+    # coordinates.
+    "darc_readout": dict(protocol="ours", model="darc", env=dict(readout=True)),
+    "darc_pcs8": dict(protocol="ours", model="darc", env=dict(pcs=8)),
+    # The CESN: its ridge and size.
+    "darc_ridge0.1": dict(protocol="ours", model="darc", cesn=dict(ridge=0.1)),
+    "darc_ridge0.01": dict(protocol="ours", model="darc", cesn=dict(ridge=0.01)),
+    "darc_600": dict(protocol="ours", model="darc", cesn=dict(n_reservoir=600)),
     # The torque baseline's initial exploration in `ours` (DARC's: -1.5, -2, -3 by task).
     "ppo": dict(protocol="ours", model="ppo"),
     "ppo_std-0.5": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-0.5)),
@@ -42,7 +52,8 @@ CONFIGS = {
 
 def job(task, name, seed):
     c = CONFIGS[name]
-    cesn = darc.protocol_cesn(c["protocol"], task, seed) if c["model"] == "darc" else None
+    cesn = (darc.protocol_cesn(c["protocol"], task, seed, **c.get("cesn", {}))
+            if c["model"] == "darc" else None)
     run = darc.run_model(task, c["model"], seed, c["protocol"], cesn, darc.target_sets(task),
                          episodes=c.get("episodes"), env_kw=c.get("env"), ppo_kw=c.get("ppo"))
     s = darc.summarize(task, [run])[c["model"]]
