@@ -831,17 +831,19 @@ def test_focus_draws_unsolved_goals_more_and_tracks_success():
 
 def test_load_trained_reproduces_the_committed_reaching_success(tmp_path):
     # Evaluated as in the run: a fresh process whose BLAS has one thread, like each worker.
-    code = ("import json, numpy as np, darc; t = darc.load_trained('reach'); "
-            "goals = darc.target_sets('reach')['test']; "
-            "print(sum(int(np.sum(darc.evaluate(a.act, 'reach', goals, cesn=c, "
-            "env_kw=t['env']['darc'])['final_distance'] < darc.SUCCESS_RADIUS)) "
-            "for a, c in zip(t['darc'], t['cesn'])))")
-    one = {name: "1" for name in darc.BLAS_THREADS}
-    run = subprocess.run([sys.executable, "-c", code], cwd=HERE, capture_output=True, text=True,
-                         env={**os.environ, **one}, timeout=300)
-    assert run.returncode == 0, run.stderr[-2000:]
-    with open(os.path.join(HERE, "results", "summary.json")) as f:
-        assert int(run.stdout.split()[-1]) == json.load(f)["reach"]["darc"]["success"]
+    for results in ("results", os.path.join("results", "paper")):
+        code = ("import json, numpy as np, darc, sys; t = darc.load_trained('reach', sys.argv[1]); "
+                "goals = darc.target_sets('reach')['test']; "
+                "print(sum(int(np.sum(darc.evaluate(a.act, 'reach', goals, cesn=c, "
+                "env_kw=t['env']['darc'])['final_distance'] < darc.SUCCESS_RADIUS)) "
+                "for a, c in zip(t['darc'], t['cesn'])))")
+        one = {name: "1" for name in darc.BLAS_THREADS}
+        run = subprocess.run([sys.executable, "-c", code, results], cwd=HERE,
+                             capture_output=True, text=True, env={**os.environ, **one},
+                             timeout=300)
+        assert run.returncode == 0, run.stderr[-2000:]
+        with open(os.path.join(HERE, results, "summary.json")) as f:
+            assert int(run.stdout.split()[-1]) == json.load(f)["reach"]["darc"]["success"]
     with pytest.raises(ValueError, match="no trained models"):
         darc.load_trained("reach", str(tmp_path))
     (tmp_path / "models").mkdir()
