@@ -716,7 +716,8 @@ PROTOCOLS = {
         "reach": dict(seeds=2, feedback=True, augment="relabel", search=dict(phases=2),
                       darc=dict(episodes=20_000, ppo="short", env=dict(
                           action="delta", delta=1.0, time_left=True, focus=0.75)),
-                      ppo=dict(episodes=20_000, env=dict(focus=0.75), ppo="short"),
+                      ppo=dict(episodes=20_000, env=dict(focus=0.75), ppo="short",
+                               ppo_kw=dict(init_log_std=-1.0)),   # the torque baseline's own
                       ppo_k1=dict(episodes=20_000, env={}, ppo="k1", k=1)),
         "obstacle": dict(seeds=4, feedback=True, augment="relabel", search=dict(phases=4),
                          darc=dict(episodes=15_000, ppo="long", env=dict(
@@ -725,7 +726,8 @@ PROTOCOLS = {
                          ppo_k1=dict(episodes=15_000, env={}, ppo="k1", k=1)),
         "circle": dict(seeds=3, feedback=True, augment="relabel", search=None,
                        darc=dict(episodes=6_000, env=dict(action="offset"), ppo="track"),
-                       ppo=dict(episodes=6_000, env={}, ppo="track"),
+                       ppo=dict(episodes=6_000, env={}, ppo="track",
+                                ppo_kw=dict(init_log_std=-1.5)),   # the torque baseline's own
                        ppo_k1=dict(episodes=6_000, env={}, ppo="k1", k=1)),
     },
 }
