@@ -28,6 +28,11 @@ CONFIGS = {
     "darc_ridge0.1": dict(protocol="ours", model="darc", cesn=dict(ridge=0.1)),
     "darc_ridge0.01": dict(protocol="ours", model="darc", cesn=dict(ridge=0.01)),
     "darc_600": dict(protocol="ours", model="darc", cesn=dict(n_reservoir=600)),
+    "darc_radius0.8": dict(protocol="ours", model="darc", cesn=dict(spectral_radius=0.8)),
+    "darc_leak0.5": dict(protocol="ours", model="darc", cesn=dict(leak=0.5)),
+    "darc_context0.6": dict(protocol="ours", model="darc", cesn=dict(context_scale=0.6)),
+    "darc_ridge0.1_readout": dict(protocol="ours", model="darc", env=dict(readout=True),
+                                  cesn=dict(ridge=0.1)),
     # The torque baseline's initial exploration in `ours` (DARC's: -1.5, -2, -3 by task).
     "ppo": dict(protocol="ours", model="ppo"),
     "ppo_std-0.5": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-0.5)),
