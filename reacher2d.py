@@ -279,10 +279,10 @@ class Reacher2DVec:
         self._torque_buf.set_float_buf(self._torque)    # a view: write _torque, then set
         self._omega_buf, self._state_buf = pymunk.batch.Buffer(), pymunk.batch.Buffer()
         layout = pymunk.batch.get_body_layout(self._STATE)
-        self._cols = [layout[f][0] for f in (_FIELDS.ANGLE, _FIELDS.POSITION,
-                                              _FIELDS.ANGULAR_VELOCITY)]
+        self._cols = [layout[f][0] for f in (_FIELDS.ANGLE, _FIELDS.ANGULAR_VELOCITY,
+                                              _FIELDS.POSITION)]
         self._stride = layout.float_stride
-        self._target = np.zeros((n, 2))
+        self._target, self._heading = np.zeros((n, 2)), np.zeros((n, 2))
         self._trail = np.full((n, TRAIL, 2), np.nan)     # kept only with a render_mode
         self.set_state(HOME_Q, (0.0, 0.0))
 
@@ -334,38 +334,42 @@ class Reacher2DVec:
     # under-damps by ~15 % at these step sizes. Many arms read their velocities and write their
     # torques in one pymunk.batch call each; a few arms body by body, which costs less than
     # those calls for one arm. Both give the same numbers, bit for bit (a test checks).
-    def _apply_batched(self, tau):
-        self._omega_buf.clear()
-        pymunk.batch.get_space_bodies(self.space, _FIELDS.ANGULAR_VELOCITY, self._omega_buf)
-        qdot = np.frombuffer(self._omega_buf.float_buf(), float)[self._rows] @ _LINK_TO_JOINT
-        self._torque[self._rows] = (tau - self.damping * qdot) @ _JOINT_TO_LINK
-        pymunk.batch.set_space_bodies(self.space, _FIELDS.TORQUE, self._torque_buf)
+    def _substeps_batched(self, tau, h):
+        for _ in range(self.substeps):   # pymunk clears body torques after every step
+            self._omega_buf.clear()
+            pymunk.batch.get_space_bodies(self.space, _FIELDS.ANGULAR_VELOCITY, self._omega_buf)
+            qdot = np.frombuffer(self._omega_buf.float_buf(), float)[self._rows] @ _LINK_TO_JOINT
+            self._torque[self._rows] = (tau - self.damping * qdot) @ _JOINT_TO_LINK
+            pymunk.batch.set_space_bodies(self.space, _FIELDS.TORQUE, self._torque_buf)
+            self.space.step(h)
 
-    def _apply_one_by_one(self, tau):
-        c = self.damping
-        for (upper, fore), (t1, t2) in zip(self.links, tau):
-            w1 = upper.angular_velocity
-            j1, j2 = t1 - c * w1, t2 - c * (fore.angular_velocity - w1)
-            upper.torque, fore.torque = j1 - j2, j2
+    def _substeps_one_by_one(self, tau, h):
+        c, arms = self.damping, list(zip(self.links, tau.tolist()))
+        for _ in range(self.substeps):
+            for (upper, fore), (t1, t2) in arms:
+                w1 = upper.angular_velocity
+                j1, j2 = t1 - c * w1, t2 - c * (fore.angular_velocity - w1)
+                upper.torque, fore.torque = j1 - j2, j2
+            self.space.step(h)
 
     # -- state ---------------------------------------------------------------------------
     def _read_state(self):
         """Joint angles and velocities and the fingertip of every arm (one batch call for many
-        arms)."""
-        if self.num_envs <= FEW_ARMS:     # body by body, as in _apply_one_by_one
-            rec = np.array([[(b.angle, *b.position, b.angular_velocity) for b in arm]
-                            for arm in self.links])             # (n, 2 links, fields)
-            angle, pos, omega = 0, 1, 3
+        arms, body by body for a few, as in _substeps_one_by_one)."""
+        if self.num_envs <= FEW_ARMS:
+            rec = np.array([(u.angle, f.angle, u.angular_velocity, f.angular_velocity, *f.position)
+                            for u, f in self.links])     # (n, 6)
         else:
             self._state_buf.clear()
             pymunk.batch.get_space_bodies(self.space, self._STATE, self._state_buf)
             rec = np.frombuffer(self._state_buf.float_buf(), float).reshape(-1, self._stride)
-            rec = rec[self._rows]
-            angle, pos, omega = self._cols
-        self._q = rec[..., angle] @ _LINK_TO_JOINT              # link angles -> joint angles
-        self._qdot = rec[..., omega] @ _LINK_TO_JOINT
-        a = rec[:, 1, angle]
-        self._tip = (rec[:, 1, pos:pos + 2] - self.bases) + L2 * np.stack([np.cos(a), np.sin(a)], 1)
+            angle, omega, x = (rec[self._rows, c] for c in self._cols)     # (n, 2 links) each
+            rec = np.hstack([angle, omega, x[:, 1:], rec[self._rows[:, 1], self._cols[2] + 1, None]])
+        self._q = rec[:, 0:2] @ _LINK_TO_JOINT               # link angles -> joint angles
+        self._qdot = rec[:, 2:4] @ _LINK_TO_JOINT
+        np.cos(rec[:, 1], out=self._heading[:, 0])          # of the forearm
+        np.sin(rec[:, 1], out=self._heading[:, 1])
+        self._tip = (rec[:, 4:6] - self.bases) + L2 * self._heading
 
     q = property(lambda self: self._q.copy())
     qdot = property(lambda self: self._qdot.copy())
@@ -421,7 +425,11 @@ class Reacher2DVec:
 
     def _obs(self):
         q = self._q
-        return np.hstack([np.cos(q), np.sin(q), q, self._qdot, self._target, self._tip])
+        return np.concatenate([np.cos(q), np.sin(q), q, self._qdot, self._target, self._tip], 1)
+
+    def _distance(self):    # np.linalg.norm(tip - target, axis=1), without its overhead
+        d = self._tip - self._target
+        return np.sqrt(np.add.reduce(d * d, axis=1))
 
     # -- Gymnasium vector-env API --------------------------------------------------------
     def reset(self, seed=None, options=None):
@@ -434,29 +442,23 @@ class Reacher2DVec:
         else:   # uniform over the area of the annulus 5-20 cm around the base
             self._target[mask] = random_targets(int(mask.sum()), self.rng)
         self.set_state(options.get("q", HOME_Q), options.get("qdot", (0.0, 0.0)), mask)
-        return self._obs(), {"distance": np.linalg.norm(self._tip - self._target, axis=1)}
+        return self._obs(), {"distance": self._distance()}
 
     def step(self, actions):
         a = np.asarray(actions, float)
         if a.shape != (self.num_envs, ACT_DIM):
             raise ValueError(f"actions must have shape ({self.num_envs}, {ACT_DIM}), "
                              f"got {a.shape}")
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise ValueError(f"actions must be finite, got {a.tolist()}")
-        tau = GEAR * np.clip(a, -1.0, 1.0)
-        if self.num_envs <= FEW_ARMS:
-            apply, tau = self._apply_one_by_one, tau.tolist()
-        else:
-            apply = self._apply_batched
-        h = self.dt / self.substeps
-        for _ in range(self.substeps):
-            # pymunk clears body torques after every step, so apply them every substep.
-            apply(tau)
-            self.space.step(h)
+        substeps = (self._substeps_one_by_one if self.num_envs <= FEW_ARMS
+                    else self._substeps_batched)
+        clipped = np.minimum(np.maximum(a, -1.0), 1.0)   # np.clip's numbers, at half its cost
+        substeps(GEAR * clipped, self.dt / self.substeps)
         self._read_state()
         if self.render_mode is not None:
             self._trail = np.concatenate([self._trail[:, 1:], self._tip[:, None]], axis=1)
-        distance = np.linalg.norm(self._tip - self._target, axis=1)
+        distance = self._distance()
         no = np.zeros(self.num_envs, bool)
         return self._obs(), -distance, no, no.copy(), {"distance": distance,
                                                        "collision": self._touching > 0}
