@@ -79,17 +79,14 @@ class CESN:
         self.x = np.zeros((1 if batch is None else batch, self.n_reservoir))
 
     def _inputs(self, name, v, n, lead):
-        """v as a float array of shape lead + (n,), or (n,) for every row; None if the CESN
-        takes no such input."""
+        """v as a finite float array of shape lead + (n,), or (n,) for every row; None if the
+        CESN takes no such input."""
         if n == 0:
             return None
-        if v is None:
-            raise ValueError(f"this CESN takes {name} of size {n}; got None")
-        v = np.asarray(v, dtype=float)
-        if v.shape not in ((n,), (*lead, n)):
-            raise ValueError(f"{name} must have shape {(*lead, n)} or ({n},), got {v.shape}")
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"{name} contains NaN or inf")
+        v = np.asarray(np.nan if v is None else v, dtype=float)
+        if v.shape not in ((n,), (*lead, n)) or not np.all(np.isfinite(v)):
+            raise ValueError(f"{name} must be finite with shape {(*lead, n)} or ({n},), got "
+                             f"{v.tolist() if v.ndim == 0 else v.shape}")
         return v
 
     def _drive(self, c, f, u):
@@ -217,20 +214,18 @@ class CESN:
             if str(data["format"]) != "darc.CESN/2":
                 raise KeyError("format")
             cesn = cls(**json.loads(str(data["config"])))
-            optional = ("pc_mean", "pcs")     # files fitted before they were kept lack them
-            fitted = {name: data[name] for name in cls._FITTED
-                      if name in data or name not in optional}
+            # The shapes fit() gives (files fitted before the principal directions were kept
+            # lack them).
+            n = cesn.n_reservoir
+            shapes = {"W_out": (cesn.n_output, n + 1), "pc_mean": (n,), "pcs": (min(N_PCS, n), n)}
+            for name in cls._FITTED:
+                if name in data or name not in ("pc_mean", "pcs"):
+                    value = data[name]
+                    if value.shape != shapes.get(name, np.shape(getattr(cesn, name))):
+                        raise ValueError(f"{name} has shape {value.shape}")
+                    setattr(cesn, name, value)
         except (KeyError, ValueError, TypeError, OSError) as e:
             raise ValueError(f"{path} is not a file written by CESN.save ({e})") from None
-        shapes = {"W_out": (cesn.n_output, cesn.n_reservoir + 1), "c_center": (cesn.n_context,),
-                  "c_half": (cesn.n_context,), "f_center": (cesn.n_feedback,),
-                  "f_half": (cesn.n_feedback,), "pc_mean": (cesn.n_reservoir,),
-                  "pcs": (min(N_PCS, cesn.n_reservoir), cesn.n_reservoir)}
-        for name, value in fitted.items():
-            if value.shape != shapes[name]:
-                raise ValueError(f"{path}: {name} has shape {value.shape}, expected "
-                                 f"{shapes[name]} for {cesn.config}")
-            setattr(cesn, name, value)
         return cesn
 
     @classmethod
@@ -254,22 +249,19 @@ class CESN:
             raise ValueError("feedback augmentation needs a CESN with feedback")
         sizes = {"context": self.n_context, "feedback": self.n_feedback, "input": self.n_input,
                  "trajectory": self.n_output, "reference": 2 * (augment == "relabel")}
-        out = []
+        out = []     # context, feedback, input, trajectory, reference (None: not taken)
         for key, n in sizes.items():
-            if n == 0 and key in ("feedback", "input", "reference"):
-                out.append(None)    # the CESN takes no such input (or no relabelling)
-                continue
             try:
-                a = np.stack([d[key] for d in demos]).astype(float)
-            except KeyError as e:
-                raise ValueError(f"a demonstration lacks the key {e}") from None
-            except ValueError as e:
-                raise ValueError(f"demonstrations must all have the same length ({e})") from None
-            if a.ndim != 3 or a.shape[-1] != n or not np.all(np.isfinite(a)):
+                taken = n or key in ("context", "trajectory")
+                a = np.stack([d[key] for d in demos]).astype(float) if taken else None
+            except (KeyError, ValueError) as e:
+                raise ValueError(f"every demonstration needs a {key} of the same length "
+                                 f"({e!r})") from None
+            if a is not None and (a.ndim != 3 or a.shape[-1] != n or not np.isfinite(a).all()):
                 raise ValueError(f"every demonstration's {key} must be a finite (T, {n}) "
                                  f"array for this CESN, got shape {a.shape[1:]}")
             out.append(a)
-        return out   # context, feedback, input, trajectory, reference
+        return out
 
 
 # ---------------------------------------------------------------------------------------
@@ -317,13 +309,11 @@ class TaskEnv:
     (ACTIONS), held for k control steps while the CESN drives the arm with its torque outputs.
     Without one (the PPO baseline) the action is the torque, held for k steps. The observation
     is the paper's state [cos q, sin q, q, qdot, p_target, p_tip] (reacher2d's order), plus the
-    offset for "delta", with time_left=True the share of the episode left, with readout=True
-    the CESN's output y(t) (4 numbers) and with pcs=m the reservoir state's coordinates along
-    its first m principal directions (the paper allows the reservoir state in the state of
-    stage 2); the reward of one decision is the task's reward summed over its k steps. Episodes end at the task's
-    horizon (terminated: the task is finite-horizon and pays its terminal reward there) and
-    restart at once with a new target (same-step autoreset, the last observation in
-    info["final_obs"]).
+    offset for "delta", the share of the episode left (time_left), the CESN's output y(t)
+    (readout) and the reservoir state's coordinates along its first `pcs` principal
+    directions. A decision's reward is the task's reward summed over its k steps. Episodes end
+    at the task's horizon (terminated: it pays the terminal reward there) and restart at once
+    with a new target (same-step autoreset, the last observation in info["final_obs"]).
 
     goals: (n, 2) static targets, or (n, steps, 2) moving ones. Training draws one for each
     episode, uniformly (focus 0, the paper's) or, with focus f in (0, 1), goal g with
@@ -332,14 +322,11 @@ class TaskEnv:
 
     def __init__(self, task, goals, num_envs=16, cesn=None, k=None, seed=0, action=None,
                  delta=None, time_left=False, focus=0.0, readout=False, pcs=0):
-        if cesn is None and action is not None:
-            raise ValueError(f"action={action!r} needs a CESN: without one the action is the "
-                             "torque")
         action = "context" if cesn is not None and action is None else action
-        if action is not None and action not in ACTIONS:
-            raise ValueError(f"action must be one of {ACTIONS}, got {action!r}")
-        if (action == "delta") != (delta is not None) or (delta is not None
-                                                           and not 0 < delta <= 2):
+        if action not in ((None,) if cesn is None else ACTIONS):
+            raise ValueError(f"action must be one of {ACTIONS} with a CESN, None without one "
+                             f"(the action is the torque), got {action!r}")
+        if (action == "delta") != (delta is not None) or not (delta is None or 0 < delta <= 2):
             raise ValueError(f"action='delta' takes a step delta in (0, 2] (and only it does), "
                              f"got action={action!r}, delta={delta!r}")
         if not 0 <= focus < 1:
@@ -961,28 +948,6 @@ def markdown_table(task, summary):
                     f"({summary['search']['rollouts_per_target']} rollouts per target). It sees "
                     "each target's outcome: not a policy, but a bound on what stage 2 can get "
                     "from this CESN.")
-    return "\n".join(rows)
-
-
-def comparison_table(task, summaries):
-    """A markdown table of a task beside the paper's figures: one row per model, one column per
-    protocol (summaries maps a protocol's name to its summary.json entry for the task). A cell
-    is the test success (held-out in brackets) or the circle's tracking error."""
-    def cell(s):
-        if s is None:
-            return "-"
-        if task == "circle":
-            return f"{s['tracking_error_mean'] * 1000:.2f} ± {s['tracking_error_sem'] * 1000:.2f} mm"
-        held = f" ({s['heldout_success']}/{s['heldout_n']})" if "heldout_n" in s else ""
-        hits = f", {s['collision_steps']} collision steps" if s["collision_steps"] else ""
-        return f"{s['success']}/{s['n']}{held}{hits}"
-    names = list(summaries)
-    rows = ["| model | the paper | " + " | ".join(f"`--protocol {p}`" for p in names) + " |",
-            "|" + " --- |" * (2 + len(names))]
-    for model in MODELS:
-        if any(model in summaries[p] for p in names):
-            rows.append(f"| {model} | {PAPER[task].get(model, '-')} | "
-                        + " | ".join(cell(summaries[p].get(model)) for p in names) + " |")
     return "\n".join(rows)
 
 

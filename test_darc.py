@@ -580,9 +580,9 @@ def test_cesn_bad_input_raises(tmp_path):
     demos = r2d.collect_demonstrations([(0.1, 0.1)], 10)
     cesn.fit(demos)
     cesn.reset(1)
-    with pytest.raises(ValueError, match="context must have shape"):
+    with pytest.raises(ValueError, match="context must be finite with shape"):
         cesn.step(np.zeros(3), np.zeros(4))
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(ValueError, match="context must be finite"):
         cesn.step(np.array([np.nan, 0.0]), np.zeros(4))
     cesn.save(tmp_path / "cesn.npz")
     loaded = darc.CESN.load(tmp_path / "cesn.npz")
@@ -675,10 +675,11 @@ def test_context_action_of_the_target_is_the_cesn_alone_and_bad_options_raise():
     for bad, match in ((dict(action="torque"), "action must be one of"),
                        (dict(action="delta"), "delta"),
                        (dict(action="offset", delta=0.5), "delta"),
-                       (dict(action="delta", delta=3.0), "delta")):
+                       (dict(action="delta", delta=3.0), "delta"),
+                       (dict(action="delta", delta=0.0), "delta")):
         with pytest.raises(ValueError, match=match):
             darc.TaskEnv("reach", goals, cesn=cesn, **bad)
-    with pytest.raises(ValueError, match="needs a CESN"):
+    with pytest.raises(ValueError, match="None without one"):
         darc.TaskEnv("reach", goals, action="offset")     # the torque baseline has no context
 
 

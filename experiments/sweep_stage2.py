@@ -16,8 +16,8 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 import darc  # noqa: E402  (the project's root, one folder up)
 
-# name: protocol and model, and what changes (episodes, TaskEnv options env, PPO settings ppo,
-# CESN settings cesn).
+# name: protocol and model, and what changes (episodes, or scale times the protocol's; TaskEnv
+# options env, PPO settings ppo, CESN settings cesn).
 CONFIGS = {
     "darc": dict(protocol="ours", model="darc"),
     # What the policy sees of the reservoir: the CESN's output, or the state's first principal
@@ -33,6 +33,11 @@ CONFIGS = {
     "darc_context0.6": dict(protocol="ours", model="darc", cesn=dict(context_scale=0.6)),
     "darc_ridge0.1_readout": dict(protocol="ours", model="darc", env=dict(readout=True),
                                   cesn=dict(ridge=0.1)),
+    # DARC's initial exploration and budget.
+    "darc_std-2": dict(protocol="ours", model="darc", ppo=dict(init_log_std=-2.0)),
+    "darc_std-1.5": dict(protocol="ours", model="darc", ppo=dict(init_log_std=-1.5)),
+    "darc_std-1": dict(protocol="ours", model="darc", ppo=dict(init_log_std=-1.0)),
+    "darc_x3": dict(protocol="ours", model="darc", scale=3),
     # The torque baseline's initial exploration in `ours` (DARC's: -1.5, -2, -3 by task).
     "ppo": dict(protocol="ours", model="ppo"),
     "ppo_std-0.5": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-0.5)),
@@ -59,15 +64,19 @@ def job(task, name, seed):
     c = CONFIGS[name]
     cesn = (darc.protocol_cesn(c["protocol"], task, seed, **c.get("cesn", {}))
             if c["model"] == "darc" else None)
+    episodes = c.get("episodes") or c.get("scale", 1) * darc.model_settings(
+        c["protocol"], task, c["model"])["episodes"]
     run = darc.run_model(task, c["model"], seed, c["protocol"], cesn, darc.target_sets(task),
-                         episodes=c.get("episodes"), env_kw=c.get("env"), ppo_kw=c.get("ppo"))
+                         episodes=episodes, env_kw=c.get("env"), ppo_kw=c.get("ppo"))
     s = darc.summarize(task, [run])[c["model"]]
-    score = lambda part: (s["tracking_error_mean"] if task == "circle" else s["success"]) \
-        if part == "test" else s.get("heldout_success")
-    return {"task": task, "config": name, "seed": seed, "episodes": run["episodes"],
-            "seconds": round(run["seconds"], 1), "test": score("test"),
-            "test_collision_steps": s["collision_steps"], "heldout": score("heldout"),
-            "heldout_collision_steps": s.get("heldout_collision_steps")}
+    out = {"task": task, "config": name, "seed": seed, "episodes": run["episodes"],
+           "seconds": round(run["seconds"], 1), "test_collision_steps": s["collision_steps"]}
+    if task == "circle":   # the mean radial error, and that of the approach and after it
+        e = darc.tracking_errors(run["test"]["paths"])[0]
+        return {**out, "test": s["tracking_error_mean"], "heldout": None,
+                "first30": float(e[:30].mean()), "after30": float(e[30:].mean())}
+    return {**out, "test": s["success"], "heldout": s["heldout_success"],
+            "heldout_collision_steps": s["heldout_collision_steps"]}
 
 
 def run_job(args):     # imap_unordered passes one argument
@@ -82,7 +91,9 @@ def table(task, rows, names):
         if not mine:
             continue
         if task == "circle":
-            score = f"{np.mean([r['test'] for r in mine]) * 1000:.2f} mm | -"
+            mm = lambda key: np.mean([r[key] for r in mine]) * 1000
+            score = (f"{mm('test'):.2f} mm | first 30 steps {mm('first30'):.1f} mm, after "
+                     f"{mm('after30'):.2f} mm" if "first30" in mine[0] else f"{mm('test'):.2f} mm | -")
         else:
             score = (f"{sum(r['test'] for r in mine)}/{64 * len(mine)} | "
                      f"{sum(r['heldout'] for r in mine)}/{64 * len(mine)}")

@@ -1,0 +1,44 @@
+"""The README's results tables: per task, the paper's figures beside each protocol's committed
+run (results/summary.json and results/paper/summary.json).
+
+    python experiments/readme_tables.py"""
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+import darc  # noqa: E402  (the project's root, one folder up)
+
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+
+
+def comparison_table(task, summaries):
+    """A markdown table of a task beside the paper's figures: one row per model, one column per
+    protocol (summaries maps a protocol's name to its summary.json entry for the task). A cell
+    is the test success (held-out in brackets) or the circle's tracking error."""
+    def cell(s):
+        if s is None:
+            return "-"
+        if task == "circle":
+            return f"{s['tracking_error_mean'] * 1000:.2f} ± {s['tracking_error_sem'] * 1000:.2f} mm"
+        held = f" ({s['heldout_success']}/{s['heldout_n']})" if "heldout_n" in s else ""
+        hits = f", {s['collision_steps']} collision steps" if s["collision_steps"] else ""
+        return f"{s['success']}/{s['n']}{held}{hits}"
+    names = list(summaries)
+    rows = ["| model | the paper | " + " | ".join(f"`--protocol {p}`" for p in names) + " |",
+            "|" + " --- |" * (2 + len(names))]
+    for model in darc.MODELS:
+        if any(model in summaries[p] for p in names):
+            rows.append(f"| {model} | {darc.PAPER[task].get(model, '-')} | "
+                        + " | ".join(cell(summaries[p].get(model)) for p in names) + " |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":
+    summaries = {}
+    for protocol, path in (("paper", "results/paper"), ("ours", "results")):
+        with open(os.path.join(ROOT, path, "summary.json")) as f:
+            summaries[protocol] = json.load(f)
+    for task in darc.TASKS:
+        print(f"\n### {task}\n")
+        print(comparison_table(task, {p: s[task] for p, s in summaries.items() if task in s}))
