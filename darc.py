@@ -659,13 +659,11 @@ def fit_task_cesn(task, seed=0, feedback=True, augment="relabel", **config):
 _CLEANRL = dict(hidden=(64, 64), rollout_steps=2048, epochs=10, minibatch_size=64,
                 gamma=0.99, gae_lambda=0.95, lr_actor=3e-4, lr_critic=3e-4)
 PPO_CONFIGS = {
-    # The paper's: actor and critic of four layers (two hidden), a batch of 2,000 transitions
-    # per update used over 100 epochs (here 100 full-batch gradient steps), Adam 1e-3 (actor)
-    # and 1e-4 (critic). Where it is silent: 32 units a layer (64 would triple the run's time),
-    # initial std e^-0.5 (Spinning Up's, a PPO with the paper's separate actor and critic
-    # learning rates and full-batch steps), gamma 0.99, GAE 0.95, clip 0.2, gradient-norm clip
-    # 0.5, annealed learning rates and normalised observations and rewards (CleanRL's), and
-    # float32 networks (PyTorch's default).
+    # The paper's: actor and critic of four layers (two hidden), 2,000 transitions per update
+    # used over 100 epochs (read as 100 full-batch steps), Adam 1e-3 (actor) / 1e-4 (critic).
+    # Where it is silent: 32 units a layer (64 would triple the run's time), initial std e^-0.5
+    # (Spinning Up's, a PPO with the paper's separate learning rates and full-batch steps),
+    # CleanRL's gamma, GAE, clipping, annealing and normalisation, PyTorch's float32.
     "paper": dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size=2000,
                   gamma=0.99, gae_lambda=0.95, lr_actor=1e-3, lr_critic=1e-4,
                   init_log_std=-0.5, dtype="float32"),
