@@ -720,6 +720,7 @@ PROTOCOLS = {
 QUICK = dict(seeds=1, episodes={"reach": 300, "obstacle": 150, "circle": 40},
              search=dict(population=4, iterations=2))
 MODELS = ("pd", "cesn", "search", "darc", "ppo", "ppo_k1")
+ON_REQUEST = ("ppo_k1",)   # not in the paper: trained only when --models names it
 TRAINED = ("darc", "ppo", "ppo_k1")
 PAPER = {   # the paper's results, to print beside ours
     "reach": {"cesn": "2/128", "darc": "77/128", "ppo": "15/128"},
@@ -733,7 +734,7 @@ ANIMATION = {"reach": dict(episodes=(0, 1, 2), stride=2),
 
 
 def protocol_models(protocol, task):
-    """The models a protocol runs on a task, in MODELS' order."""
+    """The models a protocol can run on a task, in MODELS' order."""
     spec = PROTOCOLS[protocol][task]
     return tuple(m for m in MODELS if m in ("pd", "cesn") or (m == "search" and spec["search"])
                  or (m in TRAINED and m in spec))
@@ -1125,7 +1126,8 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
     models, figures and GIF, returns (summary, runs)."""
     spec = PROTOCOLS[protocol][task]
     seeds = seeds or (QUICK["seeds"] if quick else spec["seeds"])
-    models = [m for m in protocol_models(protocol, task) if models is None or m in models]
+    models = [m for m in MODELS if m not in ON_REQUEST] if models is None else models
+    models = [m for m in protocol_models(protocol, task) if m in models]
     t0 = time.perf_counter()
     sets = target_sets(task)
     cesns = [protocol_cesn(protocol, task, s) for s in range(seeds)]
@@ -1184,7 +1186,7 @@ def main(argv=None):
                         help="paper: the paper's method as written; ours: with the project's "
                         "changes (default)")
     parser.add_argument("--models", help=f"comma-separated, from {','.join(MODELS)} (default: "
-                        "all the protocol's)")
+                        f"the protocol's, without {','.join(ON_REQUEST)})")
     parser.add_argument("--quick", action="store_true", help="small budget, for smoke tests")
     parser.add_argument("--seeds", type=int, help="training seeds per model")
     parser.add_argument("--episodes", type=int, help="training episodes per run")

@@ -891,10 +891,11 @@ def test_darc_all_quick_runs_end_to_end(tmp_path):
     keys = {"success", "n", "final_distance_mean", "final_distance_sem", "path_length_mean",
             "path_length_sem", "collision_steps", "train_episodes", "train_seconds"}
     for task, models in summary.items():
-        for model in ("pd", "cesn", "darc", "ppo", "ppo_k1") + ("search",) * (task != "circle"):
+        for model in ("pd", "cesn", "darc", "ppo") + ("search",) * (task != "circle"):
             assert keys <= set(models[model]), (task, model)
         assert models["pd"]["n"] == (1 if task == "circle" else 64)
-        for model in ("darc", "ppo", "ppo_k1"):
+        assert "ppo_k1" not in models     # trained only on request
+        for model in ("darc", "ppo"):
             curve = "tracking_error_curve" if task == "circle" else "success_curve"
             assert len(models[model][curve]) >= 1, (task, model)
     assert summary["reach"]["darc"]["heldout_n"] == 64
@@ -903,7 +904,7 @@ def test_darc_all_quick_runs_end_to_end(tmp_path):
     assert len(list(out.glob("*.png"))) == 15 and len(list(out.glob("*.gif"))) == 3
     for task in summary:   # every trained model is kept, and loads without training
         trained = darc.load_trained(task, str(out))
-        assert all(len(trained[m]) == 1 for m in ("darc", "ppo", "ppo_k1"))
+        assert all(len(trained[m]) == 1 for m in ("darc", "ppo"))
     assert "| darc |" in run.stdout
     bad = subprocess.run([sys.executable, "darc.py", "reach", "--episodes", "0"], cwd=HERE,
                          capture_output=True, text=True)
@@ -928,16 +929,16 @@ def test_paper_protocol_quick_run_records_its_settings_and_models_choose(tmp_pat
         assert settings["feedback"] == (task != "reach")
         assert darc.load_trained(task, str(out))["protocol"] == "paper"
     assert darc.PROTOCOLS["paper"]["obstacle"]["ppo"]["episodes"] == 200_000
-    # --models runs only what it names
+    # --models runs only what it names, the models on request included
     only = tmp_path / "only"
     run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", "--models",
-                          "cesn,darc", "--out", str(only)], cwd=HERE, capture_output=True,
+                          "cesn,darc,ppo_k1", "--out", str(only)], cwd=HERE, capture_output=True,
                          text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
     reach = json.loads((only / "summary.json").read_text())["reach"]
-    assert {m for m in reach if m in darc.MODELS} == {"cesn", "darc"}
-    assert reach["settings"]["models"] == ["cesn", "darc"]
-    assert set(darc.load_trained("reach", str(only))) >= {"darc"}
+    assert {m for m in reach if m in darc.MODELS} == {"cesn", "darc", "ppo_k1"}
+    assert reach["settings"]["models"] == ["cesn", "darc", "ppo_k1"]
+    assert set(darc.load_trained("reach", str(only))) >= {"darc", "ppo_k1"}
     for bad in (["--models", "darc,sac"], ["--models", ""], ["--protocol", "mine"]):
         run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", *bad], cwd=HERE,
                              capture_output=True, text=True, timeout=60)
