@@ -679,8 +679,8 @@ PPO_CONFIGS = {
     "track": {**_CLEANRL, "init_log_std": -3.0},
     "k1": {**_CLEANRL, "init_log_std": -0.5},
 }
-# Per protocol and task: training seeds (each with its own CESN), the CESN's inputs and
-# augmentation, the search bound's phases (None: no search), and per trained model its
+# Per protocol and task: training seeds (each with its own CESN), the CESN's inputs,
+# augmentation and settings that differ from CESN_CONFIG (cesn), the search bound's phases (None: no search), and per trained model its
 # episodes, TaskEnv options, PPO settings and decision period (k: the task's unless given).
 PROTOCOLS = {
     "paper": {
@@ -752,11 +752,11 @@ def model_settings(protocol, task, model, quick=False):
 
 
 def protocol_cesn(protocol, task, seed, **config):
-    """Stage 1 of a protocol for one training seed: the CESN fitted with that seed (config
-    overrides CESN_CONFIG's entries)."""
+    """Stage 1 of a protocol for one training seed: the CESN fitted with that seed (the
+    protocol's entries of CESN_CONFIG, then config's, override CESN_CONFIG's)."""
     spec = PROTOCOLS[protocol][task]
     return fit_task_cesn(task, seed, feedback=spec["feedback"], augment=spec["augment"],
-                         **config)
+                         **{**spec.get("cesn", {}), **config})
 
 
 # ---------------------------------------------------------------------------------------

@@ -30,6 +30,8 @@ CONFIGS = {
     "darc_600": dict(protocol="ours", model="darc", cesn=dict(n_reservoir=600)),
     "darc_1000": dict(protocol="ours", model="darc", cesn=dict(n_reservoir=1000)),
     "darc_600_x3": dict(protocol="ours", model="darc", cesn=dict(n_reservoir=600), scale=3),
+    "darc_600_readout": dict(protocol="ours", model="darc", cesn=dict(n_reservoir=600),
+                             env=dict(readout=True)),
     "darc_radius0.8": dict(protocol="ours", model="darc", cesn=dict(spectral_radius=0.8)),
     "darc_leak0.5": dict(protocol="ours", model="darc", cesn=dict(leak=0.5)),
     "darc_context0.6": dict(protocol="ours", model="darc", cesn=dict(context_scale=0.6)),
