@@ -209,8 +209,6 @@ class CESN:
     def load(cls, path):
         try:
             data = np.load(path, allow_pickle=False)
-            if str(data["format"]) == "darc.CESN/1":
-                return cls._load_v1(data)
             if str(data["format"]) != "darc.CESN/2":
                 raise KeyError("format")
             cesn = cls(**json.loads(str(data["config"])))
@@ -226,18 +224,6 @@ class CESN:
                     setattr(cesn, name, value)
         except (KeyError, ValueError, TypeError, OSError) as e:
             raise ValueError(f"{path} is not a file written by CESN.save ({e})") from None
-        return cesn
-
-    @classmethod
-    def _load_v1(cls, data):
-        """A file of the first format, which stored every weight (results/ of commit 128048c)."""
-        W_out, W_c, W_f, W_u = data["W_out"], data["W_c"], data["W_f"], data["W_u"]
-        cesn = cls(W_c.shape[1], W_f.shape[1], W_out.shape[0], W_u.shape[1],
-                   n_reservoir=data["W_x"].shape[0], leak=float(data["alpha"]),
-                   ridge=float(data["ridge"]))
-        for name in ("W_x", "W_c", "W_f", "W_u", "W_b", "W_out", "c_center", "c_half",
-                     "f_center", "f_half"):
-            setattr(cesn, name, data[name])
         return cesn
 
     def _stack(self, demos, augment):
@@ -695,7 +681,8 @@ PROTOCOLS = {
                        darc=dict(episodes=30_000, env=dict(action="context"), ppo="paper"),
                        ppo=dict(episodes=30_000, env={}, ppo="paper")),
     },
-    # Each change was measured over 4 seeds (docs/research.md, the levers).
+    # Each change was measured over 4 seeds (docs/research.md): the levers, and with a CESN
+    # per seed 600 reservoir units for the obstacle task's CESN, which the circle reuses.
     "ours": {
         "num_envs": 64,
         "reach": dict(seeds=2, feedback=True, augment="relabel", search=dict(phases=2),
@@ -705,11 +692,13 @@ PROTOCOLS = {
                                ppo_kw=dict(init_log_std=-1.0)),   # the torque baseline's own
                       ppo_k1=dict(episodes=20_000, env={}, ppo="k1", k=1)),
         "obstacle": dict(seeds=4, feedback=True, augment="relabel", search=dict(phases=4),
-                         darc=dict(episodes=15_000, ppo="long", env=dict(
+                         cesn=dict(n_reservoir=600),
+                         darc=dict(episodes=25_000, ppo="long", env=dict(
                              action="delta", delta=0.25, time_left=True, focus=0.75)),
-                         ppo=dict(episodes=15_000, env=dict(focus=0.75), ppo="long"),
-                         ppo_k1=dict(episodes=15_000, env={}, ppo="k1", k=1)),
+                         ppo=dict(episodes=25_000, env=dict(focus=0.75), ppo="long"),
+                         ppo_k1=dict(episodes=25_000, env={}, ppo="k1", k=1)),
         "circle": dict(seeds=3, feedback=True, augment="relabel", search=None,
+                       cesn=dict(n_reservoir=600),
                        darc=dict(episodes=6_000, env=dict(action="offset"), ppo="track"),
                        ppo=dict(episodes=6_000, env={}, ppo="track",
                                 ppo_kw=dict(init_log_std=-1.5)),   # the torque baseline's own
@@ -867,15 +856,6 @@ def load_trained(task, directory="results"):
     except (OSError, ValueError) as e:
         raise ValueError(f"no trained models for {task!r} in {models} ({e}); "
                          f"`python darc.py {task}` writes them") from None
-    if manifest.get("format") == "darc.trained/1" and manifest.get("task") == task:
-        # results/ of commit 128048c: one CESN (seed 0) shared by every training seed.
-        old = manifest["darc_env"]       # its options: delta=d, time=True, focus=f
-        darc_env = {"action": "delta" if "delta" in old else "offset", "delta": old.get("delta"),
-                    "time_left": old.get("time", False), "focus": old.get("focus", 0.0)}
-        manifest.update(cesn=[manifest["cesn"]] * len(manifest["files"]["darc"]),
-                        env={"darc": darc_env, "ppo": manifest["ppo_env"],
-                             "ppo_k1": {}}, k={"darc": None, "ppo": None, "ppo_k1": 1},
-                        protocol="ours (commit 128048c)", format=TRAINED_FORMAT)
     if manifest.get("format") != TRAINED_FORMAT or manifest.get("task") != task:
         raise ValueError(f"{models}/{task}.json was written by another version of darc.py "
                          f"(format {manifest.get('format')!r}, expected {TRAINED_FORMAT!r})")
