@@ -1,0 +1,55 @@
+"""The circle's approach against the speed of the obstacle task's demonstrations (the circle
+reuses that task's CESN): for each PD set-point speed, the PD controller on the obstacle task's
+training and test targets, the CESN alone (seed 0) on the obstacle task and on the circle, and a
+cross-entropy search over three offsets held for the circle's first 6 decisions (the CESN alone
+after them). Errors are the mean radial error of the first 30 steps and of the 270 after.
+
+    python experiments/circle_approach.py [SPEED ...]     (rad/s; default 3 4.5 6, 3 the project's)"""
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+import darc  # noqa: E402  (the project's root, one folder up)
+import reacher2d as r2d  # noqa: E402
+
+
+def approach_search(cesn, goal, seed=0, population=32, iterations=12):
+    """CEM over 3 offsets, each held 2 decisions; returns the best plan's (mean, first 30,
+    after) radial errors."""
+    rng, mean, std = np.random.default_rng(seed), np.zeros((3, 2)), np.full((3, 2), 0.7)
+    best = (np.inf,)
+    for _ in range(iterations):
+        cand = np.clip(mean + std * rng.standard_normal((population, 3, 2)), -1, 1)
+        cand[0] = mean
+        plan = np.zeros((population, 60, 2))
+        plan[:, :6] = np.repeat(cand, 2, axis=1)
+        paths = darc.evaluate(darc.open_loop(plan), "circle", np.repeat(goal, population, 0),
+                              cesn=cesn, env_kw=dict(action="offset"))["paths"]
+        e = darc.tracking_errors(paths)
+        order = np.argsort(e.mean(1))
+        if e[order[0]].mean() < best[0]:
+            best = (e[order[0]].mean(), e[order[0], :30].mean(), e[order[0], 30:].mean())
+        mean, std = cand[order[:8]].mean(0), cand[order[:8]].std(0) + 0.02
+    return best
+
+
+if __name__ == "__main__":
+    sets, goal = darc.target_sets("obstacle"), darc.target_sets("circle")["test"]
+    print("| speed (rad/s) | PD train, collision steps | PD test, collision steps | CESN alone test "
+          "| CESN alone circle: mean, first 30, after (mm) | search over the approach (mm) |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for speed in map(float, sys.argv[1:] or (3, 4.5, 6)):
+        r2d.REF_SPEED_OBSTACLE = speed    # read by collect_demonstrations at each call
+        pd = {n: darc.evaluate_pd("obstacle", sets[n]) for n in ("train", "test")}
+        pd_cells = [f"{np.sum(p['final_distance'] < 0.01)}/{len(p['final_distance'])}, "
+                    f"{p['collision_steps'].sum()}" for p in pd.values()]
+        cesn = darc.fit_task_cesn("circle", 0)
+        alone = darc.evaluate(None, "obstacle", sets["test"], cesn=cesn)
+        e = darc.tracking_errors(darc.evaluate(None, "circle", goal, cesn=cesn)["paths"])[0]
+        mm = lambda v: f"{v * 1000:.1f}"
+        print(f"| {speed} | {pd_cells[0]} | {pd_cells[1]} | "
+              f"{np.sum(alone['final_distance'] < 0.01)}/64 | {mm(e.mean())}, {mm(e[:30].mean())},"
+              f" {mm(e[30:].mean())} | {', '.join(map(mm, approach_search(cesn, goal)))} |",
+              flush=True)
