@@ -1,5 +1,6 @@
 """The README's results tables: per task, the paper's figures beside each protocol's committed
-run (results/summary.json and results/paper/summary.json).
+run (results/summary.json and results/paper/summary.json), and the tight search bound of
+results/sweeps/search_bound.jsonl (experiments/search_bound.py) as a row "tight".
 
     python experiments/readme_tables.py"""
 import json
@@ -27,11 +28,26 @@ def comparison_table(task, summaries):
     names = list(summaries)
     rows = ["| model | the paper | " + " | ".join(f"`--protocol {p}`" for p in names) + " |",
             "|" + " --- |" * (2 + len(names))]
-    for model in darc.MODELS:
+    for model in darc.MODELS + ("tight",):
         if any(model in summaries[p] for p in names):
             rows.append(f"| {model} | {darc.PAPER[task].get(model, '-')} | "
                         + " | ".join(cell(summaries[p].get(model)) for p in names) + " |")
     return "\n".join(rows)
+
+
+TIGHT = {"reach": (2, 32, 20), "obstacle": (10, 32, 20)}   # phases, population, iterations
+
+
+def tight_bound(rows, protocol, task):
+    """The tight search's entry in summary.json's format (success, n, held-out), summed over
+    the seeds it ran for (None if it has not run)."""
+    mine = [r for r in rows if (r["protocol"], r["task"]) == (protocol, task)
+            and (r["phases"], r["population"], r["iterations"]) == TIGHT.get(task)]
+    part = lambda name, key: sum(r[key] for r in mine if r["set"] == name)
+    if not mine:
+        return None
+    return {"success": part("test", "success"), "n": part("test", "n"), "collision_steps": 0,
+            "heldout_success": part("heldout", "success"), "heldout_n": part("heldout", "n")}
 
 
 if __name__ == "__main__":
@@ -39,6 +55,13 @@ if __name__ == "__main__":
     for protocol, path in (("paper", "results/paper"), ("ours", "results")):
         with open(os.path.join(ROOT, path, "summary.json")) as f:
             summaries[protocol] = json.load(f)
+    log = os.path.join(ROOT, "results", "sweeps", "search_bound.jsonl")
+    bounds = [json.loads(line) for line in open(log)] if os.path.exists(log) else []
+    for protocol, summary in summaries.items():
+        for task in TIGHT:
+            tight = tight_bound(bounds, protocol, task)
+            if tight is not None and task in summary:
+                summary[task]["tight"] = tight
     for task in darc.TASKS:
         print(f"\n### {task}\n")
         print(comparison_table(task, {p: s[task] for p, s in summaries.items() if task in s}))
