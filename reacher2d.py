@@ -363,8 +363,9 @@ class Reacher2DVec:
             self._state_buf.clear()
             pymunk.batch.get_space_bodies(self.space, self._STATE, self._state_buf)
             rec = np.frombuffer(self._state_buf.float_buf(), float).reshape(-1, self._stride)
-            angle, omega, x = (rec[self._rows, c] for c in self._cols)     # (n, 2 links) each
-            rec = np.hstack([angle, omega, x[:, 1:], rec[self._rows[:, 1], self._cols[2] + 1, None]])
+            angle, omega, pos = self._cols
+            fore = rec[self._rows[:, 1]]
+            rec = np.hstack([rec[self._rows, angle], rec[self._rows, omega], fore[:, pos:pos + 2]])
         self._q = rec[:, 0:2] @ _LINK_TO_JOINT               # link angles -> joint angles
         self._qdot = rec[:, 2:4] @ _LINK_TO_JOINT
         np.cos(rec[:, 1], out=self._heading[:, 0])          # of the forearm
