@@ -37,10 +37,17 @@ CONFIGS = {
     "darc_std-2": dict(protocol="ours", model="darc", ppo=dict(init_log_std=-2.0)),
     "darc_std-1.5": dict(protocol="ours", model="darc", ppo=dict(init_log_std=-1.5)),
     "darc_x3": dict(protocol="ours", model="darc", scale=3),
-    # The learner: an entropy bonus, wider networks.
-    "darc_ent0.003": dict(protocol="ours", model="darc", ppo=dict(ent_coef=0.003)),
-    "darc_ent0.01": dict(protocol="ours", model="darc", ppo=dict(ent_coef=0.01)),
-    "darc_h128": dict(protocol="ours", model="darc", ppo=dict(hidden=(128, 128))),
+    # The learner at 15,000 episodes: as it is, with an entropy bonus, wider networks, a
+    # larger initial std.
+    "darc_15k": dict(protocol="ours", model="darc", episodes=15_000),
+    "darc_15k_ent0.003": dict(protocol="ours", model="darc", episodes=15_000,
+                              ppo=dict(ent_coef=0.003)),
+    "darc_15k_ent0.01": dict(protocol="ours", model="darc", episodes=15_000,
+                             ppo=dict(ent_coef=0.01)),
+    "darc_15k_h128": dict(protocol="ours", model="darc", episodes=15_000,
+                          ppo=dict(hidden=(128, 128))),
+    "darc_15k_std-1.5": dict(protocol="ours", model="darc", episodes=15_000,
+                             ppo=dict(init_log_std=-1.5)),
     # The torque baseline's initial exploration in `ours` (DARC's: -1.5, -2, -3 by task).
     "ppo": dict(protocol="ours", model="ppo"),
     "ppo_std-0.5": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-0.5)),
