@@ -21,9 +21,6 @@ import reacher2d as r2d
 # ---------------------------------------------------------------------------------------
 # Stage 1: the Context-based Echo State Network (paper Section 3.1)
 # ---------------------------------------------------------------------------------------
-N_PCS = 16     # principal directions of the reservoir state that fit() keeps
-
-
 class CESN:
     """A leaky-tanh reservoir driven by context c, feedback f and input u, with a linear readout.
 
@@ -65,7 +62,6 @@ class CESN:
         self.alpha, self.ridge = float(leak), float(ridge)
         # Affine maps of context and feedback to [-1, 1], set by fit().
         self.c_center, self.c_half = np.zeros(n_context), np.ones(n_context)
-        self.pc_mean = self.pcs = None     # the states' principal directions, set by fit()
         self.f_center, self.f_half = np.zeros(n_feedback), np.ones(n_feedback)
         self.x = np.zeros((1, n_reservoir))
 
@@ -186,18 +182,13 @@ class CESN:
                 YXt += Y[:, t].T @ X
         # Eq. 3 without an inverse: solve (X X^T + ridge I) W_out^T = X Y^T.
         self.W_out = np.linalg.solve(XXt + self.ridge * np.eye(n), YXt.T).T
-        # The states' leading principal directions, from the same sums (X's first row is 1):
-        # TaskEnv(pcs=m) shows the policy the state's coordinates along the first m.
-        self.pc_mean = XXt[0, 1:] / XXt[0, 0]
-        covariance = XXt[1:, 1:] / XXt[0, 0] - np.outer(self.pc_mean, self.pc_mean)
-        self.pcs = np.linalg.eigh(covariance)[1][:, ::-1][:, :N_PCS].T
         self.reset()
         return self
 
     # -- saving --------------------------------------------------------------------------
     # The fixed weights follow from the configuration and its seed; what fit() computed is
     # stored (its last digits depend on the BLAS's thread count, so it is not refitted).
-    _FITTED = ("W_out", "c_center", "c_half", "f_center", "f_half", "pc_mean", "pcs")
+    _FITTED = ("W_out", "c_center", "c_half", "f_center", "f_half")
 
     def save(self, path):
         if self.W_out is None:
@@ -212,16 +203,12 @@ class CESN:
             if str(data["format"]) != "darc.CESN/2":
                 raise KeyError("format")
             cesn = cls(**json.loads(str(data["config"])))
-            # The shapes fit() gives (files fitted before the principal directions were kept
-            # lack them).
-            n = cesn.n_reservoir
-            shapes = {"W_out": (cesn.n_output, n + 1), "pc_mean": (n,), "pcs": (min(N_PCS, n), n)}
-            for name in cls._FITTED:
-                if name in data or name not in ("pc_mean", "pcs"):
-                    value = data[name]
-                    if value.shape != shapes.get(name, np.shape(getattr(cesn, name))):
-                        raise ValueError(f"{name} has shape {value.shape}")
-                    setattr(cesn, name, value)
+            for name in cls._FITTED:    # with the shapes fit() gives
+                value, shape = data[name], np.shape(getattr(cesn, name))
+                if value.shape != (shape if name != "W_out" else (cesn.n_output,
+                                                                   cesn.n_reservoir + 1)):
+                    raise ValueError(f"{name} has shape {value.shape}")
+                setattr(cesn, name, value)
         except (KeyError, ValueError, TypeError, OSError) as e:
             raise ValueError(f"{path} is not a file written by CESN.save ({e})") from None
         return cesn
@@ -295,9 +282,7 @@ class TaskEnv:
     (ACTIONS), held for k control steps while the CESN drives the arm with its torque outputs.
     Without one (the PPO baseline) the action is the torque, held for k steps. The observation
     is the paper's state [cos q, sin q, q, qdot, p_target, p_tip] (reacher2d's order), plus the
-    offset for "delta", the share of the episode left (time_left), the CESN's output y(t)
-    (readout) and the reservoir state's coordinates along its first `pcs` principal
-    directions. A decision's reward is the task's reward summed over its k steps. Episodes end
+    offset for "delta" and the share of the episode left (time_left). A decision's reward is the task's reward summed over its k steps. Episodes end
     at the task's horizon (terminated: it pays the terminal reward there) and restart at once
     with a new target (same-step autoreset, the last observation in info["final_obs"]).
 
@@ -307,7 +292,7 @@ class TaskEnv:
     goal once."""
 
     def __init__(self, task, goals, num_envs=16, cesn=None, k=None, seed=0, action=None,
-                 delta=None, time_left=False, focus=0.0, readout=False, pcs=0):
+                 delta=None, time_left=False, focus=0.0):
         action = "context" if cesn is not None and action is None else action
         if action not in ((None,) if cesn is None else ACTIONS):
             raise ValueError(f"action must be one of {ACTIONS} with a CESN, None without one "
@@ -317,15 +302,9 @@ class TaskEnv:
                              f"got action={action!r}, delta={delta!r}")
         if not 0 <= focus < 1:
             raise ValueError(f"focus must be in [0, 1), got {focus!r}")
-        if (readout or pcs) and (cesn is None or (pcs and (cesn.pcs is None
-                                                           or not 0 < pcs <= len(cesn.pcs)))):
-            raise ValueError(f"readout=True and pcs (1 to {N_PCS}) show a fitted CESN's state, "
-                             f"got readout={readout!r}, pcs={pcs!r}")
-        self.readout, self.pcs = bool(readout), int(pcs)
         self.action, self.delta = action, delta
         self.time_left, self.focus = bool(time_left), float(focus)
-        self.obs_dim = (r2d.OBS_DIM + 2 * (action == "delta") + self.time_left
-                        + 4 * self.readout + self.pcs)
+        self.obs_dim = r2d.OBS_DIM + 2 * (action == "delta") + self.time_left
         self.task = TASKS[task] if isinstance(task, str) else task
         self.steps, self.k = self.task["steps"], k or self.task["k"]
         if self.steps % self.k:
@@ -367,10 +346,6 @@ class TaskEnv:
         parts = [np.cos(q), np.sin(q), q, self.arms.qdot, goal, self.arms.fingertip]
         parts += [self.offset] * (self.action == "delta")
         parts += [(1.0 - self.t / self.steps)[:, None]] * self.time_left
-        if self.readout:    # the CESN's last output: its predicted tip and its torques
-            parts.append(self.cesn.readout(self.cesn.x))
-        if self.pcs:
-            parts.append((self.cesn.x - self.cesn.pc_mean) @ self.cesn.pcs[:self.pcs].T)
         return np.hstack(parts)
 
     def context(self, a, goal):
@@ -989,22 +964,6 @@ def plot_trajectories(task, runs, sets, n=10):
     return fig
 
 
-def plot_bars(task, summary):
-    """Means with SEM bars (paper Fig. 5 / 7b)."""
-    keys = ([("tracking_error", "tracking error (mm)", 1000)] if task == "circle" else
-            [("final_distance", "final distance (mm)", 1000),
-             ("path_length", "path length (m)", 1)])
-    fig, axes = _figure(len(keys), (4.0, 3.2))
-    models = list(summary)
-    for ax, (key, label, scale) in zip(axes, keys):
-        mean = [summary[m][key + "_mean"] * scale for m in models]
-        sem = [summary[m][key + "_sem"] * scale for m in models]
-        ax.bar(models, mean, yerr=sem, capsize=4, color=[COLORS[m] for m in models])
-        ax.set_ylabel(label)
-        ax.set_title(task)
-    return fig
-
-
 def plot_learning(task, summary):
     """Test-set success (or the circle's tracking error) of the mean action during training,
     seeds pooled, beside the search bound and the models that need no training."""
@@ -1145,7 +1104,7 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
     animate(task, shown, sets["test"], os.path.join(out, f"{task}.gif"), **ANIMATION[task])
     figures = [("targets", plot_targets(task, sets)),
                ("trajectories", plot_trajectories(task, runs, sets)),
-               ("bars", plot_bars(task, summary)), ("learning", plot_learning(task, summary))]
+               ("learning", plot_learning(task, summary))]
     if "darc" in seed0:
         figures.append(("contexts", plot_contexts(task, seed0["darc"], sets["test"])))
     for name, fig in figures:

@@ -792,25 +792,6 @@ def test_delta_actions_integrate_the_context_and_extend_the_observation():
             darc.TaskEnv("reach", goals, cesn=cesn, action="delta", delta=bad)
 
 
-def test_the_reservoir_view_extends_the_observation():
-    cesn = darc.fit_task_cesn("reach", n_reservoir=60)
-    assert cesn.pcs.shape == (darc.N_PCS, 60)
-    assert np.allclose(cesn.pcs @ cesn.pcs.T, np.eye(darc.N_PCS), atol=1e-10)
-    goals = darc.target_sets("reach")["test"][:3]
-    env = darc.TaskEnv("reach", goals, num_envs=3, cesn=cesn, action="offset", readout=True,
-                       pcs=5)
-    env.reset(goal_indices=np.arange(3))
-    obs, *_ = env.step(np.zeros((3, 2)), autoreset=False)
-    assert obs.shape == (3, 12 + 4 + 5) == (3, env.obs_dim)
-    assert np.allclose(obs[:, 12:16], env.cesn.readout(env.cesn.x))
-    assert np.allclose(obs[:, 16:], (env.cesn.x - cesn.pc_mean) @ cesn.pcs[:5].T)
-    for bad in (dict(pcs=darc.N_PCS + 1), dict(pcs=-1)):
-        with pytest.raises(ValueError, match="pcs"):
-            darc.TaskEnv("reach", goals, cesn=cesn, **bad)
-    with pytest.raises(ValueError, match="readout"):
-        darc.TaskEnv("reach", goals, readout=True)          # the torque baseline has no CESN
-
-
 def test_focus_draws_unsolved_goals_more_and_tracks_success():
     goals = darc.target_sets("reach")["test"][:4]
     env = darc.TaskEnv("reach", goals, num_envs=8, focus=0.9, seed=0)

@@ -20,16 +20,10 @@ import darc  # noqa: E402  (the project's root, one folder up)
 # options env, PPO settings ppo, CESN settings cesn).
 CONFIGS = {
     "darc": dict(protocol="ours", model="darc"),
-    # What the policy sees of the reservoir: the CESN's output, or the state's first principal
-    # coordinates.
-    "darc_readout": dict(protocol="ours", model="darc", env=dict(readout=True)),
-    "darc_pcs8": dict(protocol="ours", model="darc", env=dict(pcs=8)),
     # The CESN: its ridge and size.
     "darc_ridge0.1": dict(protocol="ours", model="darc", cesn=dict(ridge=0.1)),
     "darc_ridge0.01": dict(protocol="ours", model="darc", cesn=dict(ridge=0.01)),
     "darc_600": dict(protocol="ours", model="darc", cesn=dict(n_reservoir=600)),
-    "darc_600_readout": dict(protocol="ours", model="darc", cesn=dict(n_reservoir=600),
-                             env=dict(readout=True)),
     "darc_radius0.8": dict(protocol="ours", model="darc", cesn=dict(spectral_radius=0.8)),
     "darc_leak0.5": dict(protocol="ours", model="darc", cesn=dict(leak=0.5)),
     "darc_context0.6": dict(protocol="ours", model="darc", cesn=dict(context_scale=0.6)),
@@ -39,7 +33,6 @@ CONFIGS = {
     "darc_x3": dict(protocol="ours", model="darc", scale=3),
     # The learner at 15,000 episodes: as it is, with an entropy bonus, wider networks, a
     # larger initial std.
-    "darc_15k": dict(protocol="ours", model="darc", episodes=15_000),
     "darc_15k_ent0.003": dict(protocol="ours", model="darc", episodes=15_000,
                               ppo=dict(ent_coef=0.003)),
     "darc_15k_ent0.01": dict(protocol="ours", model="darc", episodes=15_000,
