@@ -31,8 +31,11 @@ CONFIGS = {
     "darc_std-2": dict(protocol="ours", model="darc", ppo=dict(init_log_std=-2.0)),
     "darc_std-1.5": dict(protocol="ours", model="darc", ppo=dict(init_log_std=-1.5)),
     "darc_x3": dict(protocol="ours", model="darc", scale=3),
-    # The learner at 15,000 episodes: as it is, with an entropy bonus, wider networks, a
-    # larger initial std.
+    # The learner: an entropy bonus, wider networks, a smaller learning rate; on the obstacle
+    # task at 15,000 episodes, also a larger initial std.
+    "darc_ent0.003": dict(protocol="ours", model="darc", ppo=dict(ent_coef=0.003)),
+    "darc_h128": dict(protocol="ours", model="darc", ppo=dict(hidden=(128, 128))),
+    "darc_lr3e-4": dict(protocol="ours", model="darc", ppo=dict(lr_actor=3e-4, lr_critic=3e-4)),
     "darc_15k_ent0.003": dict(protocol="ours", model="darc", episodes=15_000,
                               ppo=dict(ent_coef=0.003)),
     "darc_15k_ent0.01": dict(protocol="ours", model="darc", episodes=15_000,
