@@ -668,10 +668,10 @@ PROTOCOLS = {
                       ppo_k1=dict(episodes=20_000, env={}, ppo="k1", k=1)),
         "obstacle": dict(seeds=4, feedback=True, augment="relabel", search=dict(phases=4),
                          cesn=dict(n_reservoir=600),
-                         darc=dict(episodes=25_000, ppo="long", env=dict(
+                         darc=dict(episodes=15_000, ppo="long", env=dict(
                              action="delta", delta=0.25, time_left=True, focus=0.75)),
-                         ppo=dict(episodes=25_000, env=dict(focus=0.75), ppo="long"),
-                         ppo_k1=dict(episodes=25_000, env={}, ppo="k1", k=1)),
+                         ppo=dict(episodes=15_000, env=dict(focus=0.75), ppo="long"),
+                         ppo_k1=dict(episodes=15_000, env={}, ppo="k1", k=1)),
         "circle": dict(seeds=3, feedback=True, augment="relabel", search=None,
                        cesn=dict(n_reservoir=600),
                        darc=dict(episodes=6_000, env=dict(action="offset"), ppo="track"),
