@@ -657,10 +657,12 @@ PROTOCOLS = {
                        ppo=dict(episodes=30_000, env={}, ppo="paper")),
     },
     # Each change was measured over 4 seeds (docs/research.md): the levers, and with a CESN
-    # per seed 600 reservoir units for the obstacle task's CESN, which the circle reuses.
+    # per seed 600 reservoir units (the obstacle task's CESN, which the circle reuses, and
+    # reaching's).
     "ours": {
         "num_envs": 64,
         "reach": dict(seeds=2, feedback=True, augment="relabel", search=dict(phases=2),
+                      cesn=dict(n_reservoir=600),
                       darc=dict(episodes=20_000, ppo="short", env=dict(
                           action="delta", delta=1.0, time_left=True, focus=0.75)),
                       ppo=dict(episodes=20_000, env=dict(focus=0.75), ppo="short",
