@@ -23,7 +23,8 @@ def job(protocol, task, seed, part, phases, population, iterations):
     found = darc.search_contexts(task, darc.target_sets(task)[part], cesn, phases=phases,
                                  population=population, iterations=iterations, seed=seed)
     ok = (found["final_distance"] < darc.SUCCESS_RADIUS) & (found["collision_steps"] == 0)
-    return {"protocol": protocol, "task": task, "seed": seed, "set": part, "phases": phases,
+    return {"protocol": protocol, "task": task, "seed": seed, "n_reservoir": cesn.n_reservoir,
+            "set": part, "phases": phases,
             "population": population, "iterations": iterations, "success": int(ok.sum()),
             "n": len(ok), "seconds": round(time.perf_counter() - t0, 1)}
 
@@ -33,18 +34,17 @@ def run_job(args):     # imap_unordered passes one argument
 
 
 def table(rows):
-    """One markdown row per protocol, task and strength: test and held-out, summed over seeds."""
-    keys = sorted({(r["protocol"], r["task"], r["phases"], r["population"], r["iterations"])
-                   for r in rows})
-    out = ["| protocol | task | search | seeds | test | held-out | s per set |",
-           "| --- | --- | --- | --- | --- | --- | --- |"]
-    for key in keys:
-        mine = [r for r in rows if (r["protocol"], r["task"], r["phases"], r["population"],
-                                    r["iterations"]) == key]
+    """One markdown row per protocol, task, CESN size and strength: test and held-out, summed
+    over seeds."""
+    fields = ("protocol", "task", "n_reservoir", "phases", "population", "iterations")
+    out = ["| protocol | task | CESN units | search | seeds | test | held-out | s per set |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for key in sorted({tuple(r[f] for f in fields) for r in rows}):
+        mine = [r for r in rows if tuple(r[f] for f in fields) == key]
         score = {part: [r for r in mine if r["set"] == part] for part in ("test", "heldout")}
         cells = [f"{sum(r['success'] for r in v)}/{sum(r['n'] for r in v)}"
                  for v in score.values()]
-        out.append(f"| {key[0]} | {key[1]} | {key[2]} phases, {key[3]} x {key[4]} | "
+        out.append(f"| {key[0]} | {key[1]} | {key[2]} | {key[3]} phases, {key[4]} x {key[5]} | "
                    f"{len(score['test'])} | {cells[0]} | {cells[1]} | "
                    f"{np.mean([r['seconds'] for r in mine]):.0f} |")
     return "\n".join(out)
