@@ -448,6 +448,25 @@ def evaluate(policy, task, goals, cesn=None, k=None, env_kw=None):
     return out
 
 
+# ---------------------------------------------------------------------------------------
+# Stage 2: PPO learns the context (DARC) or the torques (the PPO baseline)
+# ---------------------------------------------------------------------------------------
+def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, log_every=5,
+          callback=None, env_kw=None, **ppo_kw):
+    """Train PPO on the task for `episodes` episodes: DARC if cesn is given, else the torque
+    baseline. env_kw goes to TaskEnv (action, delta, time_left, focus), ppo_kw to
+    ppo_numpy.PPO (PPO_CONFIGS holds the protocols' settings). Returns the agent and its
+    history (one entry per PPO update)."""
+    env = TaskEnv(task, goals, num_envs=num_envs, cesn=cesn, k=k, seed=seed, **(env_kw or {}))
+    agent = ppo.PPO(env.obs_dim, r2d.ACT_DIM, seed=seed, **ppo_kw)
+    history = agent.learn(env, episodes * (env.steps // env.k), callback=callback,
+                          log_every=log_every, seed=seed)
+    return agent, history
+
+
+# ---------------------------------------------------------------------------------------
+# The project's bound: a search over held contexts per goal (no policy)
+# ---------------------------------------------------------------------------------------
 def open_loop(plan):
     """A policy that plays plan[:, d] at its d-th call: one fixed action sequence per episode."""
     steps = iter(np.moveaxis(np.asarray(plan, float), 1, 0))
@@ -511,22 +530,6 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
     result = evaluate(open_loop(np.repeat(best_plan, decisions // phases, axis=1)), task, goals,
                       cesn=cesn, env_kw=env_kw)
     return {**result, "plan": best_plan, "rollouts": rollouts}
-
-
-# ---------------------------------------------------------------------------------------
-# Stage 2: PPO learns the context (DARC) or the torques (the PPO baseline)
-# ---------------------------------------------------------------------------------------
-def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, log_every=5,
-          callback=None, env_kw=None, **ppo_kw):
-    """Train PPO on the task for `episodes` episodes: DARC if cesn is given, else the torque
-    baseline. env_kw goes to TaskEnv (action, delta, time_left, focus), ppo_kw to
-    ppo_numpy.PPO (PPO_CONFIGS holds the protocols' settings). Returns the agent and its
-    history (one entry per PPO update)."""
-    env = TaskEnv(task, goals, num_envs=num_envs, cesn=cesn, k=k, seed=seed, **(env_kw or {}))
-    agent = ppo.PPO(env.obs_dim, r2d.ACT_DIM, seed=seed, **ppo_kw)
-    history = agent.learn(env, episodes * (env.steps // env.k), callback=callback,
-                          log_every=log_every, seed=seed)
-    return agent, history
 
 
 # ---------------------------------------------------------------------------------------
