@@ -882,7 +882,7 @@ def test_darc_all_quick_runs_end_to_end(tmp_path):
     assert summary["reach"]["darc"]["heldout_n"] == 64
     assert summary["obstacle"]["search"]["rollouts_per_target"] == 8
     assert "tracking_error_sem" in summary["circle"]["darc"]
-    assert len(list(out.glob("*.png"))) == 15 and len(list(out.glob("*.gif"))) == 3
+    assert len(list(out.glob("*.png"))) == 12 and len(list(out.glob("*.gif"))) == 3
     for task in summary:   # every trained model is kept, and loads without training
         trained = darc.load_trained(task, str(out))
         assert all(len(trained[m]) == 1 for m in ("darc", "ppo"))
