@@ -203,10 +203,10 @@ class CESN:
             if str(data["format"]) != "darc.CESN/2":
                 raise KeyError("format")
             cesn = cls(**json.loads(str(data["config"])))
-            for name in cls._FITTED:    # with the shapes fit() gives
-                value, shape = data[name], np.shape(getattr(cesn, name))
-                if value.shape != (shape if name != "W_out" else (cesn.n_output,
-                                                                   cesn.n_reservoir + 1)):
+            shapes = {"W_out": (cesn.n_output, cesn.n_reservoir + 1)}   # the others: as built
+            for name in cls._FITTED:
+                value = data[name]
+                if value.shape != shapes.get(name, np.shape(getattr(cesn, name))):
                     raise ValueError(f"{name} has shape {value.shape}")
                 setattr(cesn, name, value)
         except (KeyError, ValueError, TypeError, OSError) as e:
@@ -282,9 +282,10 @@ class TaskEnv:
     (ACTIONS), held for k control steps while the CESN drives the arm with its torque outputs.
     Without one (the PPO baseline) the action is the torque, held for k steps. The observation
     is the paper's state [cos q, sin q, q, qdot, p_target, p_tip] (reacher2d's order), plus the
-    offset for "delta" and the share of the episode left (time_left). A decision's reward is the task's reward summed over its k steps. Episodes end
-    at the task's horizon (terminated: it pays the terminal reward there) and restart at once
-    with a new target (same-step autoreset, the last observation in info["final_obs"]).
+    offset for "delta" and the share of the episode left (time_left). A decision's reward is
+    the task's reward summed over its k steps. Episodes end at the task's horizon (terminated:
+    it pays the terminal reward there) and restart at once with a new target (same-step
+    autoreset, the last observation in info["final_obs"]).
 
     goals: (n, 2) static targets, or (n, steps, 2) moving ones. Training draws one for each
     episode, uniformly (focus 0, the paper's) or, with focus f in (0, 1), goal g with
@@ -643,9 +644,10 @@ PPO_CONFIGS = {
     "track": {**_CLEANRL, "init_log_std": -3.0},
     "k1": {**_CLEANRL, "init_log_std": -0.5},
 }
-# Per protocol and task: training seeds (each with its own CESN), the CESN's inputs,
-# augmentation and settings that differ from CESN_CONFIG (cesn), the search bound's phases (None: no search), and per trained model its
-# episodes, TaskEnv options, PPO settings and decision period (k: the task's unless given).
+# Per protocol: the parallel envs and the CESN settings that differ from CESN_CONFIG (cesn);
+# per task: training seeds (each with its own CESN), the CESN's inputs and augmentation, the
+# search bound's phases (None: no search), and per trained model its episodes, TaskEnv
+# options, PPO settings and decision period (k: the task's unless given).
 PROTOCOLS = {
     "paper": {
         "num_envs": 50,    # 50 envs x 40 decisions: the paper's 2,000 transitions per update
@@ -660,25 +662,22 @@ PROTOCOLS = {
                        ppo=dict(episodes=30_000, env={}, ppo="paper")),
     },
     # Each change was measured over 4 seeds (docs/research.md): the levers, and with a CESN
-    # per seed 600 reservoir units (the obstacle task's CESN, which the circle reuses, and
-    # reaching's).
+    # per seed 600 reservoir units.
     "ours": {
         "num_envs": 64,
+        "cesn": dict(n_reservoir=600),
         "reach": dict(seeds=2, feedback=True, augment="relabel", search=dict(phases=2),
-                      cesn=dict(n_reservoir=600),
                       darc=dict(episodes=20_000, ppo="short", env=dict(
                           action="delta", delta=1.0, time_left=True, focus=0.75)),
                       ppo=dict(episodes=20_000, env=dict(focus=0.75), ppo="short",
                                ppo_kw=dict(init_log_std=-1.0)),   # the torque baseline's own
                       ppo_k1=dict(episodes=20_000, env={}, ppo="k1", k=1)),
         "obstacle": dict(seeds=4, feedback=True, augment="relabel", search=dict(phases=4),
-                         cesn=dict(n_reservoir=600),
                          darc=dict(episodes=15_000, ppo="long", env=dict(
                              action="delta", delta=0.25, time_left=True, focus=0.75)),
                          ppo=dict(episodes=15_000, env=dict(focus=0.75), ppo="long"),
                          ppo_k1=dict(episodes=15_000, env={}, ppo="k1", k=1)),
         "circle": dict(seeds=3, feedback=True, augment="relabel", search=None,
-                       cesn=dict(n_reservoir=600),
                        darc=dict(episodes=6_000, env=dict(action="offset"), ppo="track"),
                        ppo=dict(episodes=6_000, env={}, ppo="track",
                                 ppo_kw=dict(init_log_std=-1.5)),   # the torque baseline's own
@@ -720,12 +719,17 @@ def model_settings(protocol, task, model, quick=False):
                 num_envs=PROTOCOLS[protocol]["num_envs"])
 
 
+def cesn_config(protocol, **config):
+    """A protocol's CESN settings: CESN_CONFIG, overridden by the protocol's, then config's."""
+    return {**CESN_CONFIG, **PROTOCOLS[protocol].get("cesn", {}), **config}
+
+
 def protocol_cesn(protocol, task, seed, **config):
-    """Stage 1 of a protocol for one training seed: the CESN fitted with that seed (the
-    protocol's entries of CESN_CONFIG, then config's, override CESN_CONFIG's)."""
+    """Stage 1 of a protocol for one training seed: the CESN of cesn_config fitted with that
+    seed."""
     spec = PROTOCOLS[protocol][task]
     return fit_task_cesn(task, seed, feedback=spec["feedback"], augment=spec["augment"],
-                         **{**spec.get("cesn", {}), **config})
+                         **cesn_config(protocol, **config))
 
 
 # ---------------------------------------------------------------------------------------

@@ -41,7 +41,7 @@ TIGHT = {"reach": (2, 32, 20), "obstacle": (10, 32, 20)}   # phases, population,
 def tight_bound(rows, protocol, task):
     """The tight search's entry in summary.json's format (success, n, held-out), summed over
     the seeds it ran for, with the protocol's CESN size (None if it has not run)."""
-    units = {**darc.CESN_CONFIG, **darc.PROTOCOLS[protocol][task].get("cesn", {})}["n_reservoir"]
+    units = darc.cesn_config(protocol)["n_reservoir"]
     mine = [r for r in rows if (r["protocol"], r["task"], r["n_reservoir"]) == (protocol, task,
                                                                                  units)
             and (r["phases"], r["population"], r["iterations"]) == TIGHT.get(task)]

@@ -23,6 +23,7 @@ CONFIGS = {
     # The CESN: its ridge and size.
     "darc_ridge0.1": dict(protocol="ours", model="darc", cesn=dict(ridge=0.1)),
     "darc_ridge0.01": dict(protocol="ours", model="darc", cesn=dict(ridge=0.01)),
+    # (600 units: measured against 300, then made `ours`' own; now the same as "darc".)
     "darc_600": dict(protocol="ours", model="darc", cesn=dict(n_reservoir=600)),
     "darc_radius0.8": dict(protocol="ours", model="darc", cesn=dict(spectral_radius=0.8)),
     "darc_leak0.5": dict(protocol="ours", model="darc", cesn=dict(leak=0.5)),
