@@ -282,7 +282,8 @@ class Reacher2DVec:
         self._cols = [layout[f][0] for f in (_FIELDS.ANGLE, _FIELDS.ANGULAR_VELOCITY,
                                               _FIELDS.POSITION)]
         self._stride = layout.float_stride
-        self._target, self._heading = np.zeros((n, 2)), np.zeros((n, 2))
+        self._target = np.zeros((n, 2))
+        self._trig = np.zeros((n, 2, 3))    # cos, sin of (q1, q2, forearm angle)
         self._trail = np.full((n, TRAIL, 2), np.nan)     # kept only with a render_mode
         self.set_state(HOME_Q, (0.0, 0.0))
 
@@ -334,7 +335,8 @@ class Reacher2DVec:
     # under-damps by ~15 % at these step sizes. Many arms read their velocities and write their
     # torques in one pymunk.batch call each; a few arms body by body, which costs less than
     # those calls for one arm. Both give the same numbers, bit for bit (a test checks).
-    def _substeps_batched(self, tau, h):
+    def _substeps_batched(self, a, h):
+        tau = GEAR * np.minimum(np.maximum(a, -1.0), 1.0)   # np.clip's numbers, at half its cost
         for _ in range(self.substeps):   # pymunk clears body torques after every step
             self._omega_buf.clear()
             pymunk.batch.get_space_bodies(self.space, _FIELDS.ANGULAR_VELOCITY, self._omega_buf)
@@ -343,10 +345,12 @@ class Reacher2DVec:
             pymunk.batch.set_space_bodies(self.space, _FIELDS.TORQUE, self._torque_buf)
             self.space.step(h)
 
-    def _substeps_one_by_one(self, tau, h):
-        c, arms = self.damping, list(zip(self.links, tau.tolist()))
+    def _substeps_one_by_one(self, a, h):
+        c = self.damping
+        arms = [(links, GEAR * min(max(a1, -1.0), 1.0), GEAR * min(max(a2, -1.0), 1.0))
+                for links, (a1, a2) in zip(self.links, a.tolist())]
         for _ in range(self.substeps):
-            for (upper, fore), (t1, t2) in arms:
+            for (upper, fore), t1, t2 in arms:
                 w1 = upper.angular_velocity
                 j1, j2 = t1 - c * w1, t2 - c * (fore.angular_velocity - w1)
                 upper.torque, fore.torque = j1 - j2, j2
@@ -355,22 +359,26 @@ class Reacher2DVec:
     # -- state ---------------------------------------------------------------------------
     def _read_state(self):
         """Joint angles and velocities and the fingertip of every arm (one batch call for many
-        arms, body by body for a few, as in _substeps_one_by_one)."""
+        arms, body by body for a few, as in _substeps_one_by_one), from rows of (q1, q2,
+        forearm angle, qdot1, qdot2, elbow x, elbow y): joint values are link 2's minus link
+        1's. The cosines and sines of the three angles are taken once, for the tip and obs."""
         if self.num_envs <= FEW_ARMS:
-            rec = np.array([(u.angle, f.angle, u.angular_velocity, f.angular_velocity, *f.position)
-                            for u, f in self.links])     # (n, 6)
+            rows = [(u.angle, f.angle, u.angular_velocity, f.angular_velocity, f.position)
+                    for u, f in self.links]
+            rec = np.array([(a1, a2 - a1, a2, w1, w2 - w1, *elbow)
+                            for a1, a2, w1, w2, elbow in rows])
         else:
             self._state_buf.clear()
             pymunk.batch.get_space_bodies(self.space, self._STATE, self._state_buf)
-            rec = np.frombuffer(self._state_buf.float_buf(), float).reshape(-1, self._stride)
+            bodies = np.frombuffer(self._state_buf.float_buf(), float).reshape(-1, self._stride)
             angle, omega, pos = self._cols
-            fore = rec[self._rows[:, 1]]
-            rec = np.hstack([rec[self._rows, angle], rec[self._rows, omega], fore[:, pos:pos + 2]])
-        self._q = rec[:, 0:2] @ _LINK_TO_JOINT               # link angles -> joint angles
-        self._qdot = rec[:, 2:4] @ _LINK_TO_JOINT
-        np.cos(rec[:, 1], out=self._heading[:, 0])          # of the forearm
-        np.sin(rec[:, 1], out=self._heading[:, 1])
-        self._tip = (rec[:, 4:6] - self.bases) + L2 * self._heading
+            (a1, a2), (w1, w2) = bodies[self._rows, angle].T, bodies[self._rows, omega].T
+            elbow = bodies[self._rows[:, 1], pos:pos + 2]
+            rec = np.column_stack([a1, a2 - a1, a2, w1, w2 - w1, elbow])
+        self._q, self._qdot = rec[:, 0:2], rec[:, 3:5]
+        np.cos(rec[:, 0:3], out=self._trig[:, 0])
+        np.sin(rec[:, 0:3], out=self._trig[:, 1])
+        self._tip = (rec[:, 5:7] - self.bases) + L2 * self._trig[:, :, 2]   # along the forearm
 
     q = property(lambda self: self._q.copy())
     qdot = property(lambda self: self._qdot.copy())
@@ -425,8 +433,8 @@ class Reacher2DVec:
                          for i, sensor in enumerate(self.sensors)] or [False] * self.num_envs)
 
     def _obs(self):
-        q = self._q
-        return np.concatenate([np.cos(q), np.sin(q), q, self._qdot, self._target, self._tip], 1)
+        cos, sin = self._trig[:, 0, :2], self._trig[:, 1, :2]
+        return np.concatenate([cos, sin, self._q, self._qdot, self._target, self._tip], 1)
 
     def _distance(self):    # np.linalg.norm(tip - target, axis=1), without its overhead
         d = self._tip - self._target
@@ -446,6 +454,14 @@ class Reacher2DVec:
         return self._obs(), {"distance": self._distance()}
 
     def step(self, actions):
+        self._advance(actions)
+        distance = self._distance()
+        no = np.zeros(self.num_envs, bool)
+        return self._obs(), -distance, no, no.copy(), {"distance": distance,
+                                                       "collision": self._touching > 0}
+
+    def _advance(self, actions):
+        """One control step of every arm: the physics of step(), which Reacher2D shares."""
         a = np.asarray(actions, float)
         if a.shape != (self.num_envs, ACT_DIM):
             raise ValueError(f"actions must have shape ({self.num_envs}, {ACT_DIM}), "
@@ -454,16 +470,10 @@ class Reacher2DVec:
             raise ValueError(f"actions must be finite, got {a.tolist()}")
         substeps = (self._substeps_one_by_one if self.num_envs <= FEW_ARMS
                     else self._substeps_batched)
-        clipped = np.minimum(np.maximum(a, -1.0), 1.0)   # np.clip's numbers, at half its cost
-        substeps(GEAR * clipped, self.dt / self.substeps)
+        substeps(a, self.dt / self.substeps)
         self._read_state()
         if self.render_mode is not None:
             self._trail = np.concatenate([self._trail[:, 1:], self._tip[:, None]], axis=1)
-        distance = self._distance()
-        no = np.zeros(self.num_envs, bool)
-        return self._obs(), -distance, no, no.copy(), {"distance": distance,
-                                                       "collision": self._touching > 0}
-
 
     def render(self):
         """Gymnasium's render(): None without a render_mode; with "rgb_array", the arms of
@@ -525,11 +535,14 @@ class Reacher2D:
         a = np.asarray(action, float)
         if a.shape != (ACT_DIM,):
             raise ValueError(f"action must have shape ({ACT_DIM},), got {a.shape}")
-        obs, reward, _, _, info = self.vec.step(a[None])
+        self.vec._advance(a[None])
         self.steps += 1
         truncated = self.max_episode_steps is not None and self.steps >= self.max_episode_steps
-        return obs[0], float(reward[0]), False, truncated, {
-            "distance": float(info["distance"][0]), "collision": bool(info["collision"][0])}
+        obs = self.vec._obs()[0]
+        tx, ty, x, y = obs[8:12].tolist()    # the vector env's distance, in Python floats
+        distance = math.sqrt((x - tx) * (x - tx) + (y - ty) * (y - ty))
+        return obs, -distance, False, truncated, {"distance": distance,
+                                                  "collision": bool(self.vec._touching[0])}
 
 
 # ---------------------------------------------------------------------------------------
