@@ -1,8 +1,9 @@
 """DARC: a Context-based Echo State Network (stage 1) whose context a PPO agent modulates (stage 2).
 
 Koulaeizadeh and Oztop, "Modulating Reservoir Dynamics via Reinforcement Learning for Efficient
-Robot Skill Synthesis". This file holds the CESN, the tasks and the experiments; the arm is in
-reacher2d.py and the PPO in ppo_numpy.py.
+Robot Skill Synthesis". This file holds the paper's method (the CESN, the tasks, stage 2's
+training), then the project's additions, the experiments, figures and command line; the arm is
+in reacher2d.py and the PPO in ppo_numpy.py.
 """
 import argparse
 import copy
@@ -29,25 +30,20 @@ class CESN:
     Eq. 3:  W_out = Y X^T (X X^T + ridge I)^-1,   X's columns [1, x(t)], Y's columns y(t)
     Eq. 4:  y(t)  = W_out [1, x(t)]
 
-    W_x is a fixed random matrix scaled to the given spectral radius (the echo-state property);
-    W_c, W_f, W_u and the bias W_b (a constant input, which Eq. 1 leaves out) are fixed and
-    uniform in [-scale, scale]. Context and feedback enter normalised to [-1, 1] over the
-    ranges seen in the demonstrations (like the paper's Appendix table), so the scales are
-    comparable. Everything is batched: the state is (batch, N) and a step is one matrix
-    product for all episodes. `alpha` is the leak rate."""
+    W_x is random, scaled to the given spectral radius (the echo-state property); W_c, W_f, W_u
+    and the bias W_b (a constant input, which Eq. 1 leaves out) are uniform in [-scale, scale].
+    Context and feedback enter normalised to [-1, 1] over the demonstrations' ranges (like the
+    paper's Appendix table), so the scales are comparable. The state is (batch, N): a step is one
+    matrix product for all episodes. `alpha` is the leak rate."""
 
     def __init__(self, n_context, n_feedback, n_output, n_input=0, n_reservoir=300,
                  spectral_radius=0.5, leak=1.0, context_scale=1.0, feedback_scale=1.0,
                  input_scale=1.0, bias_scale=0.2, ridge=1e-6, seed=0):
+        self.config = {k: v for k, v in locals().items() if k != "self"}   # what save() keeps
         if not 0 < leak <= 1:
             raise ValueError(f"leak must be in (0, 1], got {leak}")
         if n_reservoir < 1 or n_context < 0 or n_feedback < 0 or n_output < 1:
             raise ValueError("need n_reservoir >= 1, n_output >= 1 and non-negative input sizes")
-        self.config = dict(n_context=n_context, n_feedback=n_feedback, n_output=n_output,
-                           n_input=n_input, n_reservoir=n_reservoir,
-                           spectral_radius=spectral_radius, leak=leak,
-                           context_scale=context_scale, feedback_scale=feedback_scale,
-                           input_scale=input_scale, bias_scale=bias_scale, ridge=ridge, seed=seed)
         rng = np.random.default_rng(seed)
         W = rng.uniform(-1, 1, (n_reservoir, n_reservoir))
         # The eigenvalue solver's last digits depend on the BLAS's thread count: rounded, the
@@ -86,8 +82,7 @@ class CESN:
         return v
 
     def _drive(self, c, f, u):
-        """The inputs' part of Eq. 1, W_b + W_c c + W_f f + W_u u, for arrays of any leading
-        shape (one step of a batch, or whole sequences at once)."""
+        """The inputs' part of Eq. 1, W_b + W_c c + W_f f + W_u u, for any leading shape."""
         drive = self.W_b
         if c is not None:
             drive = drive + ((c - self.c_center) / self.c_half) @ self.W_c.T
@@ -111,23 +106,6 @@ class CESN:
         u = self._inputs("input", u, self.n_input, lead)
         return self._advance(self._drive(c, f, u))
 
-    def run(self, context, feedback=None, input=None):
-        """Drive the reservoir from a zero state over whole sequences, open loop, and return the
-        readout at every step, (batch, T, n_output). context (batch, T, n_context), feedback
-        and input likewise (None where the CESN has none). The inputs' drive of all steps is
-        one matrix product each; only W_x x(t-1) is left to the loop over time."""
-        if np.ndim(context) != 3 or self.W_out is None:
-            raise ValueError("run() needs context of shape (batch, T, n_context) and a fitted CESN")
-        lead = np.shape(context)[:2]
-        drive = self._drive(self._inputs("context", context, self.n_context, lead),
-                            self._inputs("feedback", feedback, self.n_feedback, lead),
-                            self._inputs("input", input, self.n_input, lead))
-        self.reset(lead[0])
-        states = np.empty(drive.shape)
-        for t in range(lead[1]):
-            states[:, t] = self._advance(drive[:, t])
-        return self.readout(states)
-
     def readout(self, x):
         """Eq. 4: y = W_out [1, x] for states x of shape (..., N)."""
         if self.W_out is None:
@@ -138,7 +116,6 @@ class CESN:
         """One closed-loop step: update the state with (c, f, u) and return y (batch, n_output)."""
         return self.readout(self.update(c, f, u))
 
-    # -- stage-1 learning ----------------------------------------------------------------
     def fit(self, demos, washout=0, augment=None, copies=10, noise=0.05, seed=0):
         """Fit W_out by ridge regression on teacher-forced states of all demonstrations at once.
 
@@ -152,15 +129,16 @@ class CESN:
                      (DART-style), so the readout learns to correct a perturbed arm.
         States of the first `washout` steps are left out of the regression."""
         C, F, U, Y, ref = self._stack(demos, augment)
-        lo = lambda a: a.reshape(-1, a.shape[-1]).min(0)
-        hi = lambda a: a.reshape(-1, a.shape[-1]).max(0)
-        self.c_center, self.c_half = (hi(C) + lo(C)) / 2, np.maximum((hi(C) - lo(C)) / 2, 1e-3)
+
+        def center_half(a):    # the affine map of a's range onto [-1, 1]
+            lo, hi = a.reshape(-1, a.shape[-1]).min(0), a.reshape(-1, a.shape[-1]).max(0)
+            return (hi + lo) / 2, np.maximum((hi - lo) / 2, 1e-3)
+        self.c_center, self.c_half = center_half(C)
         if self.n_feedback:
-            self.f_center, self.f_half = (hi(F) + lo(F)) / 2, np.maximum((hi(F) - lo(F)) / 2, 1e-3)
+            self.f_center, self.f_half = center_half(F)
         if augment is not None:
             rng = np.random.default_rng(seed)
-            f_range = 2 * self.f_half
-            noisy = F[None] + rng.uniform(-1, 1, (copies,) + F.shape) * noise * f_range
+            noisy = F[None] + rng.uniform(-1, 1, (copies,) + F.shape) * noise * (2 * self.f_half)
             Yc = np.repeat(Y[None], copies, axis=0)
             if augment == "relabel":
                 Yc[..., 2:4] = r2d.pd_action(noisy[..., :2], noisy[..., 2:4], ref[None])
@@ -185,7 +163,33 @@ class CESN:
         self.reset()
         return self
 
-    # -- saving --------------------------------------------------------------------------
+    def _stack(self, demos, augment):
+        """The demonstrations' context, feedback, input, trajectory and reference, each
+        (episodes, T, n); None for what this CESN and augment do not take."""
+        if augment not in (None, "paper", "relabel"):
+            raise ValueError(f"augment must be None, 'paper' or 'relabel', got {augment!r}")
+        if len(demos) == 0:
+            raise ValueError("fit() needs at least one demonstration")
+        if augment is not None and self.n_feedback == 0:
+            raise ValueError("feedback augmentation needs a CESN with feedback")
+        sizes = {"context": self.n_context, "feedback": self.n_feedback, "input": self.n_input,
+                 "trajectory": self.n_output, "reference": 2 * (augment == "relabel")}
+        out = []
+        for key, n in sizes.items():
+            if n == 0 and key not in ("context", "trajectory"):
+                out.append(None)
+                continue
+            try:
+                a = np.stack([d[key] for d in demos]).astype(float)
+            except (KeyError, ValueError) as e:
+                raise ValueError(f"every demonstration needs a {key} of the same length "
+                                 f"({e!r})") from None
+            if a.ndim != 3 or a.shape[-1] != n or not np.isfinite(a).all():
+                raise ValueError(f"every demonstration's {key} must be a finite (T, {n}) "
+                                 f"array for this CESN, got shape {a.shape[1:]}")
+            out.append(a)
+        return out
+
     # The fixed weights follow from the configuration and its seed; what fit() computed is
     # stored (its last digits depend on the BLAS's thread count, so it is not refitted).
     _FITTED = ("W_out", "c_center", "c_half", "f_center", "f_half")
@@ -205,50 +209,27 @@ class CESN:
             cesn = cls(**json.loads(str(data["config"])))
             shapes = {"W_out": (cesn.n_output, cesn.n_reservoir + 1)}   # the others: as built
             for name in cls._FITTED:
-                value = data[name]
-                if value.shape != shapes.get(name, np.shape(getattr(cesn, name))):
-                    raise ValueError(f"{name} has shape {value.shape}")
-                setattr(cesn, name, value)
+                if data[name].shape != shapes.get(name, np.shape(getattr(cesn, name))):
+                    raise ValueError(f"{name} has shape {data[name].shape}")
+                setattr(cesn, name, data[name])
         except (KeyError, ValueError, TypeError, OSError) as e:
             raise ValueError(f"{path} is not a file written by CESN.save ({e})") from None
         return cesn
 
-    def _stack(self, demos, augment):
-        if augment not in (None, "paper", "relabel"):
-            raise ValueError(f"augment must be None, 'paper' or 'relabel', got {augment!r}")
-        if len(demos) == 0:
-            raise ValueError("fit() needs at least one demonstration")
-        if augment is not None and self.n_feedback == 0:
-            raise ValueError("feedback augmentation needs a CESN with feedback")
-        sizes = {"context": self.n_context, "feedback": self.n_feedback, "input": self.n_input,
-                 "trajectory": self.n_output, "reference": 2 * (augment == "relabel")}
-        out = []     # context, feedback, input, trajectory, reference (None: not taken)
-        for key, n in sizes.items():
-            try:
-                taken = n or key in ("context", "trajectory")
-                a = np.stack([d[key] for d in demos]).astype(float) if taken else None
-            except (KeyError, ValueError) as e:
-                raise ValueError(f"every demonstration needs a {key} of the same length "
-                                 f"({e!r})") from None
-            if a is not None and (a.ndim != 3 or a.shape[-1] != n or not np.isfinite(a).all()):
-                raise ValueError(f"every demonstration's {key} must be a finite (T, {n}) "
-                                 f"array for this CESN, got shape {a.shape[1:]}")
-            out.append(a)
-        return out
-
 
 # ---------------------------------------------------------------------------------------
-# Tasks (paper Sections 4-5, rewards of Eq. 5 and Table 3)
+# Stage 2's tasks (paper Sections 4-5, rewards of Eq. 5 and Table 3)
 # ---------------------------------------------------------------------------------------
 OBSTACLE = r2d.Obstacle((0.15, 0.05), 0.02)
-# Per task: steps per episode, decision period k and the reward constants of Table 3.
+# Per task: steps per episode T, decision period k and the reward weights of Table 3, named by
+# what they weigh: alpha_d r_d + beta_s r_s (running), c - gamma_L L or c - eta_p p_e (terminal).
 TASKS = {
-    "reach":    dict(steps=50, k=25, alpha=-1.0, beta=2.0, gamma=100.0, c=100.0, eta=None,
-                     obstacle=None),
-    "obstacle": dict(steps=100, k=5, alpha=-0.5, beta=1.0, gamma=100.0, c=100.0, eta=None,
-                     obstacle=OBSTACLE),
-    "circle":   dict(steps=300, k=5, alpha=-0.01, beta=0.01, gamma=None, c=10.0, eta=100.0,
-                     obstacle=OBSTACLE),
+    "reach":    dict(steps=50, k=25, alpha_d=-1.0, beta_s=2.0, gamma_L=100.0, c=100.0,
+                     eta_p=None, obstacle=None),
+    "obstacle": dict(steps=100, k=5, alpha_d=-0.5, beta_s=1.0, gamma_L=100.0, c=100.0,
+                     eta_p=None, obstacle=OBSTACLE),
+    "circle":   dict(steps=300, k=5, alpha_d=-0.01, beta_s=0.01, gamma_L=None, c=10.0,
+                     eta_p=100.0, obstacle=OBSTACLE),
 }
 STAY_RADIUS, SUCCESS_RADIUS, COLLISION_PENALTY = 0.005, 0.01, -10.0
 # What DARC's action a in [-1, 1]^2 means (TaskEnv's `action`):
@@ -258,21 +239,21 @@ STAY_RADIUS, SUCCESS_RADIUS, COLLISION_PENALTY = 0.005, 0.01, -10.0
 #   "delta":   a changes the offset, o <- clip(o + delta a, -1, 1) from o = 0, c = target +
 #              OFFSET_RANGE o, with o in the observation.
 ACTIONS = ("context", "offset", "delta")
-REACH = r2d.L1 + r2d.L2      # m
-OFFSET_RANGE = 0.2           # m
+REACH, OFFSET_RANGE = r2d.L1 + r2d.L2, 0.2      # m
 
 
 def running_reward(task, distance, collision):
     """Eq. 5: R_run = alpha r_d + beta r_s + r_o (r_s = 1 within 5 mm, r_o = -10 in collision)."""
-    return (task["alpha"] * distance + task["beta"] * (distance < STAY_RADIUS)
+    return (task["alpha_d"] * distance + task["beta_s"] * (distance < STAY_RADIUS)
             + COLLISION_PENALTY * collision)
 
 
 def terminal_reward(task, final_distance, path_length, mean_error):
     """Reaching: c - gamma L if the final distance is under 1 cm (else 0); tracking: c - eta p_e."""
-    if task["eta"] is not None:
-        return task["c"] - task["eta"] * mean_error
-    return np.where(final_distance < SUCCESS_RADIUS, task["c"] - task["gamma"] * path_length, 0.0)
+    if task["eta_p"] is not None:
+        return task["c"] - task["eta_p"] * mean_error
+    return np.where(final_distance < SUCCESS_RADIUS, task["c"] - task["gamma_L"] * path_length,
+                    0.0)
 
 
 class TaskEnv:
@@ -320,8 +301,7 @@ class TaskEnv:
         self.goals, self.cesn, self.num_envs = goals, copy.copy(cesn), num_envs
         self.rng = np.random.default_rng(seed)
         self.arms = r2d.Reacher2DVec(num_envs, obstacle=self.task["obstacle"])
-        self.goal_index = np.zeros(num_envs, int)
-        self.t = np.zeros(num_envs, int)
+        self.goal_index, self.t = np.zeros(num_envs, int), np.zeros(num_envs, int)
         self.path_length, self.error_sum = np.zeros(num_envs), np.zeros(num_envs)
         self.offset = np.zeros((num_envs, 2))    # "delta": the offset so far
         self.success_rate = np.zeros(len(goals))
@@ -342,8 +322,8 @@ class TaskEnv:
         return self.rng.choice(len(self.goals), size=n, p=weight / weight.sum())
 
     def _obs(self):
-        q = self.arms.q
         goal = self.goals[self.goal_index, np.minimum(self.t, self.steps - 1)]
+        q = self.arms.q
         parts = [np.cos(q), np.sin(q), q, self.arms.qdot, goal, self.arms.fingertip]
         parts += [self.offset] * (self.action == "delta")
         parts += [(1.0 - self.t / self.steps)[:, None]] * self.time_left
@@ -415,49 +395,35 @@ class TaskEnv:
 def evaluate(policy, task, goals, cesn=None, k=None, env_kw=None):
     """Run one episode per goal with policy(obs) -> actions (n, 2). policy None: with a CESN
     the CESN alone (its context is the target at every step, whatever env_kw's action), without
-    one zero torque. Returns a dict of per-episode arrays: final_distance, path_length,
-    collision_steps, return, the fingertip paths (n, steps + 1, 2) and joint paths, per decision
-    the observations, actions and rewards (n, decisions, ...), and with a CESN the context of
-    every step (n, steps, 2)."""
+    one zero torque. Returns per-episode arrays: final_distance, path_length, collision_steps,
+    the fingertip and joint paths (n, steps + 1, 2), and with a CESN the contexts (n, steps, 2)."""
     env_kw = dict(env_kw or {})
     if policy is None and cesn is not None:
         env_kw.update(action="offset", delta=None)
     env = TaskEnv(task, goals, num_envs=len(goals), cesn=cesn, k=k, **env_kw)
     obs, _ = env.reset(goal_indices=np.arange(len(goals)))
     paths, qs, contexts = [env.arms.fingertip[None]], [env.arms.q[None]], []
-    observations, rewards, chosen = [], [], []
     collisions = np.zeros(len(goals), int)
     for _ in range(env.steps // env.k):
         action = np.zeros((len(goals), 2)) if policy is None else policy(obs)
-        observations.append(obs)
-        chosen.append(np.clip(action, -1.0, 1.0))
-        obs, reward, done, _, info = env.step(action, autoreset=False)
-        rewards.append(reward)
+        obs, _, _, _, info = env.step(action, autoreset=False)
         collisions += info["collision_steps"]
         paths.append(info["tips"])
         qs.append(info["q"])
         contexts.append(info["contexts"])
-    per_decision = lambda x: np.stack(x, axis=1)    # (n, decisions, ...)
     out = {"final_distance": info["distance"], "path_length": info["path_length"],
-           "collision_steps": collisions, "return": np.sum(rewards, axis=0),
-           "paths": np.concatenate(paths).transpose(1, 0, 2),
-           "q": np.concatenate(qs).transpose(1, 0, 2),
-           "obs": per_decision(observations), "actions": per_decision(chosen),
-           "rewards": per_decision(rewards)}
+           "collision_steps": collisions, "paths": np.concatenate(paths).transpose(1, 0, 2),
+           "q": np.concatenate(qs).transpose(1, 0, 2)}
     if cesn is not None:
         out["contexts"] = np.concatenate(contexts).transpose(1, 0, 2)
     return out
 
 
-# ---------------------------------------------------------------------------------------
-# Stage 2: PPO learns the context (DARC) or the torques (the PPO baseline)
-# ---------------------------------------------------------------------------------------
 def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, log_every=5,
           callback=None, env_kw=None, **ppo_kw):
-    """Train PPO on the task for `episodes` episodes: DARC if cesn is given, else the torque
-    baseline. env_kw goes to TaskEnv (action, delta, time_left, focus), ppo_kw to
-    ppo_numpy.PPO (PPO_CONFIGS holds the protocols' settings). Returns the agent and its
-    history (one entry per PPO update)."""
+    """Stage 2: PPO on the task for `episodes` episodes, DARC if cesn is given, else the torque
+    baseline. env_kw goes to TaskEnv, ppo_kw to ppo_numpy.PPO (PPO_CONFIGS holds the protocols'
+    settings). Returns the agent and its history (one entry per PPO update)."""
     env = TaskEnv(task, goals, num_envs=num_envs, cesn=cesn, k=k, seed=seed, **(env_kw or {}))
     agent = ppo.PPO(env.obs_dim, r2d.ACT_DIM, seed=seed, **ppo_kw)
     history = agent.learn(env, episodes * (env.steps // env.k), callback=callback,
@@ -466,81 +432,14 @@ def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, log_eve
 
 
 # ---------------------------------------------------------------------------------------
-# The project's bound: a search over held contexts per goal (no policy)
-# ---------------------------------------------------------------------------------------
-def open_loop(plan):
-    """A policy that plays plan[:, d] at its d-th call: one fixed action sequence per episode."""
-    steps = iter(np.moveaxis(np.asarray(plan, float), 1, 0))
-    return lambda obs: next(steps)
-
-
-def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, seed=0,
-                    candidates=None, init_std=0.5, env_kw=None):
-    """The cross-entropy method per goal over `phases` piecewise-constant DARC actions (each held
-    for an equal share of the episode's decisions), scored by the final distance (circle: the
-    mean tracking error) plus 1 m per collision step.
-
-    Not a policy: it sees every goal's outcome, so it bounds what a stage-2 policy can get from
-    this CESN. All goals x candidates run as one batch. The first population spreads init_std
-    around the CESN alone (a = target / REACH for "context", else a = 0), or is candidates
-    (m, phases, 2) for every goal. env_kw: TaskEnv's action options (default "offset").
-    Returns evaluate()'s dict for each goal's best plan, with "plan" (n, phases, 2) and
-    "rollouts" per goal."""
-    spec = TASKS[task]
-    decisions = spec["steps"] // spec["k"]
-    if not (isinstance(phases, int) and phases >= 1 and decisions % phases == 0):
-        raise ValueError(f"phases must be a positive divisor of the {decisions} decisions")
-    if population < 2 or iterations < 1 or not init_std > 0:
-        raise ValueError("need population >= 2, iterations >= 1 and init_std > 0")
-    if candidates is not None:
-        candidates = np.clip(np.asarray(candidates, float), -1.0, 1.0)
-        if candidates.ndim != 3 or candidates.shape[1:] != (phases, 2):
-            raise ValueError(f"candidates must have shape (m, {phases}, 2)")
-    env_kw = {"action": "offset", **(env_kw or {})}
-    goals = np.asarray(goals, float)
-    n, rng = len(goals), np.random.default_rng(seed)
-    mean = np.zeros((n, phases, 2))
-    if env_kw["action"] == "context":
-        if goals.ndim != 2:
-            raise ValueError("the search with action='context' needs static goals (n, 2)")
-        mean[:] = goals[:, None] / REACH
-    std = np.full((n, phases, 2), float(init_std))
-    best_plan, best_score, rollouts = mean.copy(), np.full(n, np.inf), 0
-    for it in range(iterations):
-        if it == 0 and candidates is not None:
-            plans = np.repeat(candidates[None], n, axis=0)            # (n, m, phases, 2)
-        else:
-            noise = rng.standard_normal((n, population, phases, 2))
-            noise[:, 0] = 0.0     # the mean itself (at first, the CESN alone) stays a candidate
-            plans = np.clip(mean[:, None] + std[:, None] * noise, -1.0, 1.0)
-        m = plans.shape[1]
-        out = evaluate(open_loop(np.repeat(plans.reshape(n * m, phases, 2), decisions // phases,
-                                           axis=1)),
-                       task, np.repeat(goals, m, axis=0), cesn=cesn, env_kw=env_kw)
-        miss = (tracking_errors(out["paths"]).mean(1) if task == "circle"
-                else out["final_distance"])
-        score = (miss + 1.0 * out["collision_steps"]).reshape(n, m)
-        rollouts += m
-        order = np.argsort(score, axis=1)
-        i = order[:, 0]
-        better = score[np.arange(n), i] < best_score
-        best_plan[better] = plans[better, i[better]]
-        best_score[better] = score[better, i[better]]
-        elite = np.take_along_axis(plans, order[:, :max(2, m // 4), None, None], axis=1)
-        mean, std = elite.mean(axis=1), elite.std(axis=1) + 0.02    # a floor keeps it searching
-    result = evaluate(open_loop(np.repeat(best_plan, decisions // phases, axis=1)), task, goals,
-                      cesn=cesn, env_kw=env_kw)
-    return {**result, "plan": best_plan, "rollouts": rollouts}
-
-
-# ---------------------------------------------------------------------------------------
-# Target sets (paper Fig. 6a) and the CESN of each task
+# Target sets (paper Fig. 6a) and each task's CESN
 # ---------------------------------------------------------------------------------------
 DEMO_REGION = ((0.08, 0.18), (-20.0, 110.0))   # radius (m), angle (deg): demonstrated + margin
 CIRCLE_CENTER, CIRCLE_RADIUS = np.array([0.0, 0.11]), 0.07
+# The angles of the extrapolated targets; with the obstacle, the sector the obstacle shadows.
+EXTRAPOLATED_DEGREES = {"reach": (-45.0, 150.0), "obstacle": (-30.0, 75.0)}
 # Size, radius, leak and scales chosen on the reaching task's closed loop, the ridge on stage 2
-# (a strong ridge gives a smoother readout, whose closed loop the RL module can steer): the
-# research record, docs/research.md, has the measurements.
+# (a strong ridge gives a smoother readout, whose closed loop the RL module can steer).
 CESN_CONFIG = dict(n_reservoir=300, spectral_radius=0.5, leak=1.0, context_scale=0.3,
                    feedback_scale=0.3, ridge=1.0)
 
@@ -563,7 +462,7 @@ def clears(p, obstacle, margin):
     return obstacle is None or r2d.obstacle_clearance(r2d.inverse_kinematics(p), obstacle) > margin
 
 
-def extrapolated_targets(n, seed, obstacle=None, radii=(0.04, 0.20), degrees=(-45.0, 150.0)):
+def extrapolated_targets(n, seed, obstacle=None, degrees=(-45.0, 150.0), radii=(0.04, 0.20)):
     """n targets, area-uniform over an annular sector, outside the demonstrated region (and,
     with an obstacle, with the resting arm 5 mm clear of it)."""
     rng, out = np.random.default_rng(seed), np.zeros((0, 2))
@@ -582,10 +481,6 @@ def circle_goals(steps=300):
     return (CIRCLE_CENTER + CIRCLE_RADIUS * np.stack([np.cos(theta), np.sin(theta)], -1))[None]
 
 
-# The angles of the extrapolated targets; with the obstacle, the sector the obstacle shadows.
-EXTRAPOLATED_DEGREES = {"reach": (-45.0, 150.0), "obstacle": (-30.0, 75.0)}
-
-
 def target_sets(task):
     """Dict of goal sets: train (the CESN's demonstrations), interp, test (the RL module trains
     and is tested on it, as in the paper) and heldout (never trained on)."""
@@ -602,8 +497,8 @@ def target_sets(task):
         interp = interp[clears(interp, obstacle, 0.01)]
     degrees = EXTRAPOLATED_DEGREES[task]
     return {"train": train, "interp": interp,
-            "test": extrapolated_targets(64, 0, obstacle, degrees=degrees),
-            "heldout": extrapolated_targets(64, 1, obstacle, degrees=degrees)}
+            "test": extrapolated_targets(64, 0, obstacle, degrees),
+            "heldout": extrapolated_targets(64, 1, obstacle, degrees)}
 
 
 def fit_task_cesn(task, seed=0, feedback=True, augment="relabel", **config):
@@ -632,12 +527,11 @@ PPO_CONFIGS = {
     "paper": dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size=2000,
                   gamma=0.99, gae_lambda=0.95, lr_actor=1e-3, lr_critic=1e-4,
                   init_log_std=-0.5, dtype="float32"),
-    # Ours, from CleanRL's settings. "short": a reaching episode has two decisions, so returns
-    # are Monte Carlo (gamma = lambda = 1), updates come often (4 decisions per env, 30 epochs)
-    # and a small initial std explores around the CESN alone. "long" (20-60 decisions):
-    # discounting, GAE and CleanRL's slower, steadier updates. "track": "long" exploring less,
-    # since the CESN alone already tracks the circle to about 1 cm. "k1": PPO acting every
-    # step, CleanRL's defaults.
+    # Ours, from CleanRL's. "short": a reaching episode has two decisions, so returns are Monte
+    # Carlo (gamma = lambda = 1), updates come often (4 decisions per env, 30 epochs) and a small
+    # initial std explores around the CESN alone. "long" (20-60 decisions): discounting, GAE
+    # and CleanRL's slower, steadier updates. "track": "long" exploring less, since the CESN
+    # alone already tracks the circle to about 1 cm. "k1": PPO acting every step.
     "short": {**_CLEANRL, "rollout_steps": 256, "epochs": 30, "gamma": 1.0, "gae_lambda": 1.0,
               "lr_actor": 1e-3, "lr_critic": 1e-3, "init_log_std": -1.5},
     "long": {**_CLEANRL, "init_log_std": -2.0},
@@ -647,7 +541,7 @@ PPO_CONFIGS = {
 # Per protocol: the parallel envs and the CESN settings that differ from CESN_CONFIG (cesn);
 # per task: training seeds (each with its own CESN), the CESN's inputs and augmentation, the
 # search bound's phases (None: no search), and per trained model its episodes, TaskEnv
-# options, PPO settings and decision period (k: the task's unless given).
+# options (env), PPO settings (ppo, ppo_kw) and decision period (k: the task's unless given).
 PROTOCOLS = {
     "paper": {
         "num_envs": 50,    # 50 envs x 40 decisions: the paper's 2,000 transitions per update
@@ -661,8 +555,7 @@ PROTOCOLS = {
                        darc=dict(episodes=30_000, env=dict(action="context"), ppo="paper"),
                        ppo=dict(episodes=30_000, env={}, ppo="paper")),
     },
-    # Each change was measured over 4 seeds (docs/research.md): the levers, and with a CESN
-    # per seed 600 reservoir units.
+    # Each change was measured over 4 seeds (docs/research.md).
     "ours": {
         "num_envs": 64,
         "cesn": dict(n_reservoir=600),
@@ -688,24 +581,12 @@ PROTOCOLS = {
 QUICK = dict(seeds=1, episodes={"reach": 300, "obstacle": 150, "circle": 40},
              search=dict(population=4, iterations=2))
 MODELS = ("pd", "cesn", "search", "darc", "ppo", "ppo_k1")
-ON_REQUEST = ("ppo_k1",)   # not in the paper: trained only when --models names it
-TRAINED = ("darc", "ppo", "ppo_k1")
+TRAINED, ON_REQUEST = ("darc", "ppo", "ppo_k1"), ("ppo_k1",)   # on request: only if named
 PAPER = {   # the paper's results, to print beside ours
     "reach": {"cesn": "2/128", "darc": "77/128", "ppo": "15/128"},
     "obstacle": {"cesn": "0/256", "darc": "256/256", "ppo": "171/256"},
     "circle": {"pd": "ground truth", "cesn": "worst", "darc": "close to PD", "ppo": "worse"},
 }
-CURVE_POINTS = 10     # test-set evaluations during each training run
-ANIMATION = {"reach": dict(episodes=(0, 1, 2), stride=2),
-             "obstacle": dict(episodes=(0, 1, 2), stride=4),
-             "circle": dict(episodes=(0,), stride=6)}   # test goals shown, steps per frame
-
-
-def protocol_models(protocol, task):
-    """The models a protocol can run on a task, in MODELS' order."""
-    spec = PROTOCOLS[protocol][task]
-    return tuple(m for m in MODELS if m in ("pd", "cesn") or (m == "search" and spec["search"])
-                 or (m in TRAINED and m in spec))
 
 
 def model_settings(protocol, task, model, quick=False):
@@ -725,16 +606,81 @@ def cesn_config(protocol, **config):
 
 
 def protocol_cesn(protocol, task, seed, **config):
-    """Stage 1 of a protocol for one training seed: the CESN of cesn_config fitted with that
-    seed."""
+    """Stage 1 of a protocol for one training seed: the CESN of cesn_config, fitted with seed."""
     spec = PROTOCOLS[protocol][task]
     return fit_task_cesn(task, seed, feedback=spec["feedback"], augment=spec["augment"],
                          **cesn_config(protocol, **config))
 
 
 # ---------------------------------------------------------------------------------------
+# The project's bound: a search over held contexts per goal (no policy)
+# ---------------------------------------------------------------------------------------
+def open_loop(plan):
+    """A policy that plays plan[:, d] at its d-th call: one fixed action sequence per episode."""
+    steps = iter(np.moveaxis(np.asarray(plan, float), 1, 0))
+    return lambda obs: next(steps)
+
+
+def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, seed=0,
+                    candidates=None, init_std=0.5, env_kw=None):
+    """The cross-entropy method per goal over `phases` piecewise-constant DARC actions (each held
+    for an equal share of the episode's decisions), scored by the final distance (circle: the
+    mean tracking error) plus 1 m per collision step.
+
+    Not a policy: it sees every goal's outcome, so it bounds what a stage-2 policy can get from
+    this CESN. All goals x candidates run as one batch. The first population spreads init_std
+    around the CESN alone (a = target / REACH for "context", else a = 0), or is candidates
+    (m, phases, 2) for every goal. env_kw: TaskEnv's action options (default "offset").
+    Returns evaluate()'s dict for each goal's best plan, with "plan" (n, phases, 2) and
+    "rollouts" per goal."""
+    decisions = TASKS[task]["steps"] // TASKS[task]["k"]
+    if not (isinstance(phases, int) and phases >= 1 and decisions % phases == 0):
+        raise ValueError(f"phases must be a positive divisor of the {decisions} decisions")
+    if population < 2 or iterations < 1 or not init_std > 0:
+        raise ValueError("need population >= 2, iterations >= 1 and init_std > 0")
+    if candidates is not None:
+        candidates = np.clip(np.asarray(candidates, float), -1.0, 1.0)
+        if candidates.ndim != 3 or candidates.shape[1:] != (phases, 2):
+            raise ValueError(f"candidates must have shape (m, {phases}, 2)")
+    env_kw, goals = {"action": "offset", **(env_kw or {})}, np.asarray(goals, float)
+    n, rng = len(goals), np.random.default_rng(seed)
+    mean = np.zeros((n, phases, 2))
+    if env_kw["action"] == "context":
+        if goals.ndim != 2:
+            raise ValueError("the search with action='context' needs static goals (n, 2)")
+        mean[:] = goals[:, None] / REACH
+    std = np.full((n, phases, 2), float(init_std))
+    best_plan, best_score, rollouts = mean.copy(), np.full(n, np.inf), 0
+    held = lambda plans: open_loop(np.repeat(plans, decisions // phases, axis=1))
+    for it in range(iterations):
+        if it == 0 and candidates is not None:
+            plans = np.repeat(candidates[None], n, axis=0)            # (n, m, phases, 2)
+        else:
+            noise = rng.standard_normal((n, population, phases, 2))
+            noise[:, 0] = 0.0     # the mean itself (at first, the CESN alone) stays a candidate
+            plans = np.clip(mean[:, None] + std[:, None] * noise, -1.0, 1.0)
+        m = plans.shape[1]
+        out = evaluate(held(plans.reshape(n * m, phases, 2)), task, np.repeat(goals, m, axis=0),
+                       cesn=cesn, env_kw=env_kw)
+        miss = tracking_errors(out["paths"]).mean(1) if task == "circle" else out["final_distance"]
+        score = (miss + 1.0 * out["collision_steps"]).reshape(n, m)
+        rollouts += m
+        order = np.argsort(score, axis=1)
+        i = order[:, 0]
+        better = score[np.arange(n), i] < best_score
+        best_plan[better], best_score[better] = plans[better, i[better]], score[better, i[better]]
+        elite = np.take_along_axis(plans, order[:, :max(2, m // 4), None, None], axis=1)
+        mean, std = elite.mean(axis=1), elite.std(axis=1) + 0.02    # a floor keeps it searching
+    result = evaluate(held(best_plan), task, goals, cesn=cesn, env_kw=env_kw)
+    return {**result, "plan": best_plan, "rollouts": rollouts}
+
+
+# ---------------------------------------------------------------------------------------
 # Experiments: every model on a task's test goals (paper Section 5)
 # ---------------------------------------------------------------------------------------
+CURVE_POINTS = 10     # test-set evaluations during each training run
+
+
 def evaluate_pd(task, goals):
     """The PD controller (ground truth) on every goal, in evaluate()'s format."""
     spec = TASKS[task]
@@ -754,8 +700,7 @@ def tracking_errors(paths):
 
 
 def test_score(task, result):
-    """One number for a run on its test goals: successes within 1 cm, or for the circle the
-    mean tracking error (m)."""
+    """Successes within 1 cm, or for the circle the mean tracking error (m)."""
     if task == "circle":
         return float(tracking_errors(result["paths"]).mean())
     return int(np.sum(result["final_distance"] < SUCCESS_RADIUS))
@@ -774,34 +719,31 @@ def run_model(task, model, seed, protocol, cesn, sets, quick=False, save_dir=Non
         test = evaluate(None, task, sets["test"], cesn=cesn)
     elif model == "search":
         config = {**PROTOCOLS[protocol][task]["search"], **(QUICK["search"] if quick else {})}
-        test = search_contexts(task, sets["test"], cesn, seed=seed, **config)
-        held = search_contexts(task, sets["heldout"], cesn, seed=seed, **config)
+        test, held = (search_contexts(task, sets[s], cesn, seed=seed, **config)
+                      for s in ("test", "heldout"))
     else:
         m = model_settings(protocol, task, model, quick)
         episodes, env_kw = episodes or m["episodes"], {**m["env_kw"], **(env_kw or {})}
-        net, k, ppo_kw = (cesn if model == "darc" else None), m["k"], {**m["ppo_kw"],
-                                                                          **(ppo_kw or {})}
+        net, k = (cesn if model == "darc" else None), m["k"]
         every = max(1, episodes // CURVE_POINTS)
+        run = lambda agent, goals: evaluate(agent.act, task, goals, cesn=net, k=k, env_kw=env_kw)
 
         def progress(agent, entry):
-            if entry["episodes"] < every * (len(curve) + 1):
-                return
-            curve.append((entry["episodes"], test_score(
-                task, evaluate(agent.act, task, sets["test"], cesn=net, k=k, env_kw=env_kw))))
-            print(f"  {task:8s} {model:6s} seed {seed}  episodes {entry['episodes']:6d}/{episodes}"
-                  f"  mean return {entry['mean_return']:8.2f}  test {curve[-1][1]:.4g}  "
-                  f"{time.perf_counter() - t0:6.1f} s", flush=True)
+            if entry["episodes"] >= every * (len(curve) + 1):
+                curve.append((entry["episodes"], test_score(task, run(agent, sets["test"]))))
+                print(f"  {task:8s} {model:6s} seed {seed}  episodes {entry['episodes']:6d}/"
+                      f"{episodes}  mean return {entry['mean_return']:8.2f}  test "
+                      f"{curve[-1][1]:.4g}  {time.perf_counter() - t0:6.1f} s", flush=True)
 
         agent, history = train(task, sets["test"], episodes, cesn=net, k=k, seed=seed,
                                num_envs=m["num_envs"], log_every=0, callback=progress,
-                               env_kw=env_kw, **ppo_kw)
-        test = evaluate(agent.act, task, sets["test"], cesn=net, k=k, env_kw=env_kw)
+                               env_kw=env_kw, **{**m["ppo_kw"], **(ppo_kw or {})})
+        test = run(agent, sets["test"])
         if not curve or curve[-1][0] != history[-1]["episodes"]:
             curve.append((history[-1]["episodes"], test_score(task, test)))
-        if "heldout" in sets:
-            held = evaluate(agent.act, task, sets["heldout"], cesn=net, k=k, env_kw=env_kw)
+        held = run(agent, sets["heldout"]) if "heldout" in sets else None
         if save_dir is not None:
-            agent.save(os.path.join(save_dir, model_file(task, model, seed)))
+            agent.save(os.path.join(save_dir, f"{task}_{model}_seed{seed}.npz"))
     return {"task": task, "model": model, "seed": seed, "test": test, "heldout": held,
             "curve": curve, "seconds": time.perf_counter() - t0,
             "episodes": episodes if model in TRAINED else 0}
@@ -810,21 +752,15 @@ def run_model(task, model, seed, protocol, cesn, sets, quick=False, save_dir=Non
 TRAINED_FORMAT = "darc.trained/2"
 
 
-def model_file(task, model, seed):
-    return f"{task}_{model}_seed{seed}.npz"
-
-
 def save_trained(task, protocol, cesns, models, settings, directory):
-    """Each seed's CESN and the manifest of a task's trained models (directory/TASK.json):
-    what load_trained needs."""
-    for seed, cesn in enumerate(cesns):
-        cesn.save(os.path.join(directory, model_file(task, "cesn", seed)))
+    """Each seed's CESN and the manifest of a task's trained models (directory/TASK.json), which
+    load_trained reads; run_model saved the agents."""
+    files = lambda model: [f"{task}_{model}_seed{s}.npz" for s in range(len(cesns))]
+    for cesn, name in zip(cesns, files("cesn")):
+        cesn.save(os.path.join(directory, name))
     manifest = {"format": TRAINED_FORMAT, "task": task, "protocol": protocol,
-                "cesn": [model_file(task, "cesn", s) for s in range(len(cesns))],
-                "env": {m: settings[m]["env_kw"] for m in models},
-                "k": {m: settings[m]["k"] for m in models},
-                "files": {m: [model_file(task, m, s) for s in range(len(cesns))]
-                          for m in models}}
+                "cesn": files("cesn"), "env": {m: settings[m]["env_kw"] for m in models},
+                "k": {m: settings[m]["k"] for m in models}, "files": {m: files(m) for m in models}}
     with open(os.path.join(directory, f"{task}.json"), "w") as f:
         json.dump(manifest, f, indent=1)
 
@@ -852,8 +788,7 @@ def load_trained(task, directory="results"):
 
 def mean_sem(x):
     x = np.asarray(x, float).ravel()
-    sem = x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else 0.0
-    return float(x.mean()), float(sem)
+    return float(x.mean()), float(x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else 0.0)
 
 
 def summarize(task, runs):
@@ -864,13 +799,13 @@ def summarize(task, runs):
         if not mine:
             continue
         cat = lambda key, part="test": np.concatenate([r[part][key] for r in mine])
-        d, length = cat("final_distance"), cat("path_length")
+        d = cat("final_distance")
         entry = {"success": int(np.sum(d < SUCCESS_RADIUS)), "n": len(d), "seeds": len(mine),
                  "collision_steps": int(cat("collision_steps").sum()),
                  "train_episodes": mine[0]["episodes"],
                  "train_seconds": float(np.mean([r["seconds"] for r in mine]))}
         entry["final_distance_mean"], entry["final_distance_sem"] = mean_sem(d)
-        entry["path_length_mean"], entry["path_length_sem"] = mean_sem(length)
+        entry["path_length_mean"], entry["path_length_sem"] = mean_sem(cat("path_length"))
         if task == "circle":   # one value per run (the errors within a run are correlated)
             per_run = [tracking_errors(r["test"]["paths"]).mean() for r in mine]
             entry["tracking_error_mean"], entry["tracking_error_sem"] = mean_sem(per_run)
@@ -885,11 +820,10 @@ def summarize(task, runs):
             curves = np.array([r["curve"] for r in mine], float)   # (seeds, points, 2)
             episodes = curves[0, :, 0].astype(int).tolist()
             if task == "circle":   # the seeds' mean error; successes add up like "success"
-                mean = curves[:, :, 1].mean(0).tolist()
-                entry["tracking_error_curve"] = [[e, v] for e, v in zip(episodes, mean)]
+                values, key = curves[:, :, 1].mean(0).tolist(), "tracking_error_curve"
             else:
-                total = curves[:, :, 1].sum(0).astype(int).tolist()
-                entry["success_curve"] = [[e, v] for e, v in zip(episodes, total)]
+                values, key = curves[:, :, 1].sum(0).astype(int).tolist(), "success_curve"
+            entry[key] = [[e, v] for e, v in zip(episodes, values)]
         out[model] = entry
     return out
 
@@ -918,6 +852,9 @@ def markdown_table(task, summary):
 # Figures (matplotlib's object API: no display needed)
 # ---------------------------------------------------------------------------------------
 COLORS = {"pd": "k", "cesn": "C0", "search": "C7", "darc": "C3", "ppo": "C2", "ppo_k1": "C1"}
+ANIMATION = {"reach": dict(episodes=(0, 1, 2), stride=2),
+             "obstacle": dict(episodes=(0, 1, 2), stride=4),
+             "circle": dict(episodes=(0,), stride=6)}   # test goals shown, steps per frame
 
 
 def _figure(ncols=1, size=(4.2, 4.0)):
@@ -961,13 +898,12 @@ def plot_trajectories(task, runs, sets, n=10):
     """Fingertip paths of the first n test goals, one panel per model (seed 0)."""
     models = [m for m in MODELS if any(r["model"] == m for r in runs)]
     fig, axes = _figure(len(models), (3.2, 3.2))
-    goals = sets["test"]
     for ax, model in zip(axes, models):
         run = next(r for r in runs if r["model"] == model)
         draw_workspace(ax, TASKS[task]["obstacle"])
         for i, path in enumerate(run["test"]["paths"][:n]):
             ax.plot(path[:, 0], path[:, 1], color=f"C{i % 10}", lw=1)
-            g = goals[i].reshape(-1, 2)
+            g = sets["test"][i].reshape(-1, 2)
             ax.plot(g[:, 0], g[:, 1], "k--" if task == "circle" else "kx", lw=0.8, ms=5)
         ax.set_title(model)
     return fig
@@ -977,18 +913,16 @@ def plot_learning(task, summary):
     """Test-set success (or the circle's tracking error) of the mean action during training,
     seeds pooled, beside the search bound and the models that need no training."""
     fig, (ax,) = _figure(1, (5.0, 3.2))
-    key = "tracking_error" if task == "circle" else "success"
+    key, scale = ("tracking_error", 1000) if task == "circle" else ("success", None)
     for model, s in summary.items():
         if key + "_curve" in s:
             e, v = np.array(s[key + "_curve"]).T
-            ax.plot(e, v * 1000 if task == "circle" else v / s["n"], "o-", ms=3,
-                    color=COLORS[model], label=model)
+            ax.plot(e, v * (scale or 1 / s["n"]), "o-", ms=3, color=COLORS[model], label=model)
         elif model in ("pd", "cesn", "search"):
-            level = s["tracking_error_mean"] * 1000 if task == "circle" else s["success"] / s["n"]
+            level = s[key + "_mean"] * scale if scale else s["success"] / s["n"]
             ax.axhline(level, color=COLORS[model], ls="--", lw=1, label=model)
     ax.set_xlabel("training episodes")
-    ax.set_ylabel("tracking error (mm)" if task == "circle"
-                  else "share of test targets within 1 cm")
+    ax.set_ylabel("tracking error (mm)" if scale else "share of test targets within 1 cm")
     ax.set_title(f"{task}: learning curves (mean action)")
     ax.legend(fontsize=8)
     return fig
@@ -1002,10 +936,9 @@ def plot_contexts(task, result, goals, n=4):
     draw_workspace(ax, TASKS[task]["obstacle"])
     goals = np.asarray(goals, float).reshape(len(goals), -1, 2)
     for i in range(min(n, len(goals))):
-        color = f"C{i}"
-        ax.plot(*result["paths"][i].T, color=color, lw=0.8, alpha=0.6)
-        ax.plot(*goals[i].T, "--" if goals.shape[1] > 1 else "x", color=color, ms=8, mew=2)
-        ax.plot(*result["contexts"][i, ::TASKS[task]["k"]].T, "o-", color=color, mfc="none",
+        ax.plot(*result["paths"][i].T, color=f"C{i}", lw=0.8, alpha=0.6)
+        ax.plot(*goals[i].T, "--" if goals.shape[1] > 1 else "x", color=f"C{i}", ms=8, mew=2)
+        ax.plot(*result["contexts"][i, ::TASKS[task]["k"]].T, "o-", color=f"C{i}", mfc="none",
                 ms=4, lw=0.8)
     ax.set_title(f"{task}: DARC's contexts (o) and targets")
     return fig
@@ -1028,11 +961,12 @@ def animate(task, results, goals, path, episodes=(0,), stride=2, fps=15, dpi=60)
         ax.set_xticks([])
         ax.set_yticks([])
         ax.set_title(name, fontsize=10)
+        color = COLORS.get(name, "C3")
         drawn.append([ax.plot([], [], style, **kw)[0] for style, kw in (
-            ("-", dict(color=COLORS.get(name, "C3"), lw=1)),                       # trail
-            ("-o", dict(color="0.3", lw=3, ms=3)),                                  # arm
-            ("x", dict(color="k", ms=8, mew=2)),                                    # target
-            ("o", dict(color=COLORS.get(name, "C3"), mfc="none", ms=9, mew=1.5)))])  # context
+            ("-", dict(color=color, lw=1)),                                  # trail
+            ("-o", dict(color="0.3", lw=3, ms=3)),                           # arm
+            ("x", dict(color="k", ms=8, mew=2)),                             # target
+            ("o", dict(color=color, mfc="none", ms=9, mew=1.5)))])           # context
 
     def draw(frame):
         e, t = frame
@@ -1070,30 +1004,26 @@ def worker_pool(workers):
 
 def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, models=None,
              out="results", workers=2):
-    """Stage 1 (a CESN per seed) and the protocol's models (or `models`) on a task; writes the
-    models, figures and GIF, returns (summary, runs)."""
-    spec = PROTOCOLS[protocol][task]
+    """Stage 1 (a CESN per seed) and the protocol's models (or those of `models` it has) on a
+    task; writes the models, figures and GIF, returns (summary, runs)."""
+    spec, t0 = PROTOCOLS[protocol][task], time.perf_counter()
     seeds = seeds or (QUICK["seeds"] if quick else spec["seeds"])
     models = [m for m in MODELS if m not in ON_REQUEST] if models is None else models
-    models = [m for m in protocol_models(protocol, task) if m in models]
-    t0 = time.perf_counter()
+    models = [m for m in MODELS if m in models and (m in ("pd", "cesn") or (m in TRAINED and m in
+                                                    spec) or (m == "search" and spec["search"]))]
     sets = target_sets(task)
     cesns = [protocol_cesn(protocol, task, s) for s in range(seeds)]
-    stage1 = {}   # the CESN alone on each target set, per seed (the circle has its one goal)
-    for name, goals in sets.items() if task != "circle" else ():
-        stage1[name] = [int(np.sum(evaluate(None, task, goals, cesn=c)["final_distance"]
-                                   < SUCCESS_RADIUS)) for c in cesns]
+    stage1 = {name: [test_score(task, evaluate(None, task, goals, cesn=c)) for c in cesns]
+              for name, goals in sets.items() if task != "circle"}   # the CESN alone, per seed
     print(f"[{task}, {protocol}] {seeds} CESNs fitted in {time.perf_counter() - t0:.1f} s" + (
         "; the CESN alone within 1 cm, per seed: " + ", ".join(
             f"{name} {'/'.join(map(str, hits))} of {len(sets[name])}"
-            for name, hits in stage1.items())
-        if stage1 else ""), flush=True)
+            for name, hits in stage1.items()) if stage1 else ""), flush=True)
     directory = os.path.join(out, "models")
     os.makedirs(directory, exist_ok=True)
     trained = [m for m in models if m in TRAINED]
-    settings = {m: model_settings(protocol, task, m, quick) for m in trained}
-    if episodes:
-        settings = {m: {**v, "episodes": episodes} for m, v in settings.items()}
+    settings = {m: {**model_settings(protocol, task, m, quick),
+                    **({"episodes": episodes} if episodes else {})} for m in trained}
     # The longest jobs first (by control steps), so that the workers finish together.
     cost = lambda m: settings[m]["episodes"] * (1 if m == "ppo_k1" else 0.5)
     jobs = [(task, m, s, protocol, cesns[s], sets, quick, directory, settings[m]["episodes"])
@@ -1111,20 +1041,19 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
     seed0 = {r["model"]: r["test"] for r in runs if r["seed"] == 0}
     shown = {m: seed0[m] for m in ("pd", "cesn", "darc", "ppo") if m in seed0}
     animate(task, shown, sets["test"], os.path.join(out, f"{task}.gif"), **ANIMATION[task])
-    figures = [("targets", plot_targets(task, sets)),
-               ("trajectories", plot_trajectories(task, runs, sets)),
-               ("learning", plot_learning(task, summary))]
+    figures = {"targets": plot_targets(task, sets),
+               "trajectories": plot_trajectories(task, runs, sets),
+               "learning": plot_learning(task, summary)}
     if "darc" in seed0:
-        figures.append(("contexts", plot_contexts(task, seed0["darc"], sets["test"])))
-    for name, fig in figures:
+        figures["contexts"] = plot_contexts(task, seed0["darc"], sets["test"])
+    for name, fig in figures.items():
         fig.savefig(os.path.join(out, f"{task}_{name}.png"), dpi=110)
     print(f"\n## {task}, protocol {protocol} ({seeds} seeds; {time.perf_counter() - t0:.0f} s)"
           f"\n\n{markdown_table(task, summary)}\n", flush=True)
     return {**summary, "stage1": stage1, "seconds": time.perf_counter() - t0,
             "settings": {"protocol": protocol, "seeds": seeds, "cesn": cesns[0].config,
                          "feedback": spec["feedback"], "augment": spec["augment"],
-                         "search": spec["search"], "models": models,
-                         **{m: settings[m] for m in trained}}}, runs
+                         "search": spec["search"], "models": models, **settings}}, runs
 
 
 def main(argv=None):
@@ -1144,25 +1073,22 @@ def main(argv=None):
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="parallel training processes")
     args = parser.parse_args(argv)
-    if (args.seeds is not None and args.seeds < 1) or (args.episodes is not None
-                                                       and args.episodes < 1):
+    if any(v is not None and v < 1 for v in (args.seeds, args.episodes)):
         parser.error("--seeds and --episodes must be positive")
     models = None if args.models is None else args.models.split(",")
     if models is not None and (not models or not set(models) <= set(MODELS)):
         parser.error(f"--models takes names from {', '.join(MODELS)}, got {args.models!r}")
-    default = os.path.join("results", *["paper"] * (args.protocol == "paper"),
-                           *["quick"] * args.quick)
-    args.out = args.out or default
-    os.makedirs(args.out, exist_ok=True)
-    path = os.path.join(args.out, "summary.json")
-    summary = {}
+    out = args.out or os.path.join("results", *["paper"] * (args.protocol == "paper"),
+                                   *["quick"] * args.quick)
+    os.makedirs(out, exist_ok=True)
+    path, summary = os.path.join(out, "summary.json"), {}
     if os.path.exists(path):   # running one task keeps the others' results
         with open(path) as f:
             summary = json.load(f)
     t0 = time.perf_counter()
     for task in (TASKS if args.task == "all" else [args.task]):
         summary[task], _ = run_task(task, args.protocol, args.quick, args.seeds, args.episodes,
-                                    models, args.out, args.workers)
+                                    models, out, args.workers)
         with open(path, "w") as f:
             json.dump(summary, f, indent=1)
     print(f"total {time.perf_counter() - t0:.0f} s; wrote {path} and the figures")

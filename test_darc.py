@@ -548,7 +548,7 @@ def test_cesn_reproduces_context_conditioned_sines():
     assert np.sqrt(np.mean((out - target) ** 2)) < 0.05
 
 
-def test_cesn_run_equals_stepping_and_fits_its_input():
+def test_cesn_fits_its_input():
     # Eq. 1's input u(t): the readout must recall the previous input, y(t) = u(t - 1).
     rng = np.random.default_rng(7)
     u = rng.uniform(-1, 1, (20, 80, 1))
@@ -557,16 +557,13 @@ def test_cesn_run_equals_stepping_and_fits_its_input():
     cesn = darc.CESN(1, 0, 1, n_input=1, n_reservoir=100, spectral_radius=0.5, seed=0)
     cesn.fit(demos, washout=5, augment=None)
     test = rng.uniform(-1, 1, (3, 80, 1))
-    y = cesn.run(np.zeros((3, 80, 1)), input=test)
-    assert y.shape == (3, 80, 1)
+    cesn.reset(3)
+    y = np.stack([cesn.step(np.zeros((3, 1)), u=test[:, t]) for t in range(80)], 1)
     assert np.corrcoef(y[:, 5:, 0].ravel(), test[:, 4:-1, 0].ravel())[0, 1] > 0.95
-    cesn.reset(3)    # run() is the same as stepping the reservoir with the readout
-    stepped = np.stack([cesn.step(np.zeros((3, 1)), u=test[:, t]) for t in range(80)], 1)
-    assert np.allclose(y, stepped, atol=1e-12)
     with pytest.raises(ValueError, match="input"):
-        cesn.run(np.zeros((3, 80, 1)))
-    with pytest.raises(ValueError, match="shape"):
-        cesn.run(np.zeros((3, 80, 1)), input=np.zeros((3, 79, 1)))
+        cesn.step(np.zeros((3, 1)))
+    with pytest.raises(ValueError, match="input must be finite with shape"):
+        cesn.step(np.zeros((3, 1)), u=np.zeros((2, 1)))
     with pytest.raises(ValueError, match="input"):
         cesn.fit([{k: v for k, v in demos[0].items() if k != "input"}])
 
