@@ -749,40 +749,24 @@ def run_model(task, model, seed, protocol, cesn, sets, quick=False, save_dir=Non
             "episodes": episodes if model in TRAINED else 0}
 
 
-TRAINED_FORMAT = "darc.trained/2"
-
-
-def save_trained(task, protocol, cesns, models, settings, directory):
-    """Each seed's CESN and the manifest of a task's trained models (directory/TASK.json), which
-    load_trained reads; run_model saved the agents."""
-    files = lambda model: [f"{task}_{model}_seed{s}.npz" for s in range(len(cesns))]
-    for cesn, name in zip(cesns, files("cesn")):
-        cesn.save(os.path.join(directory, name))
-    manifest = {"format": TRAINED_FORMAT, "task": task, "protocol": protocol,
-                "cesn": files("cesn"), "env": {m: settings[m]["env_kw"] for m in models},
-                "k": {m: settings[m]["k"] for m in models}, "files": {m: files(m) for m in models}}
-    with open(os.path.join(directory, f"{task}.json"), "w") as f:
-        json.dump(manifest, f, indent=1)
-
-
 def load_trained(task, directory="results"):
-    """The models that `python darc.py` trained for a task, without training: {"cesn": [CESN
-    per seed], "darc": [PPO per seed], "ppo": [...], ..., "env": each model's TaskEnv options,
-    "k": each model's decision period (None: the task's)}. Seed s of a model ran with CESN s."""
-    models = os.path.join(directory, "models")
+    """The models a run of `python darc.py` trained for a task, without training, as its
+    summary.json records them: {"cesn": [CESN per seed], "darc": [PPO per seed], "ppo": [...],
+    ..., "env": each model's TaskEnv options, "k": each model's decision period (None: the
+    task's), "protocol"}. Seed s of a model ran with CESN s."""
     try:
-        with open(os.path.join(models, f"{task}.json")) as f:
-            manifest = json.load(f)
-    except (OSError, ValueError) as e:
-        raise ValueError(f"no trained models for {task!r} in {models} ({e}); "
+        with open(os.path.join(directory, "summary.json")) as f:
+            settings = json.load(f)[task]["settings"]
+        path = lambda model, s: os.path.join(directory, "models", f"{task}_{model}_seed{s}.npz")
+        seeds = range(settings["seeds"])
+        out = {"cesn": [CESN.load(path("cesn", s)) for s in seeds], "env": {}, "k": {},
+               "protocol": settings["protocol"]}
+        for m in (m for m in settings["models"] if m in TRAINED):
+            out[m] = [ppo.PPO.load(path(m, s)) for s in seeds]
+            out["env"][m], out["k"][m] = settings[m]["env_kw"], settings[m]["k"]
+    except (OSError, KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"no trained models for {task!r} in {directory} ({e!r}); "
                          f"`python darc.py {task}` writes them") from None
-    if manifest.get("format") != TRAINED_FORMAT or manifest.get("task") != task:
-        raise ValueError(f"{models}/{task}.json was written by another version of darc.py "
-                         f"(format {manifest.get('format')!r}, expected {TRAINED_FORMAT!r})")
-    out = {"cesn": [CESN.load(os.path.join(models, name)) for name in manifest["cesn"]],
-           "env": manifest["env"], "k": manifest["k"], "protocol": manifest["protocol"]}
-    for model, names in manifest["files"].items():
-        out[model] = [ppo.PPO.load(os.path.join(models, name)) for name in names]
     return out
 
 
@@ -1005,7 +989,8 @@ def worker_pool(workers):
 def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, models=None,
              out="results", workers=2):
     """Stage 1 (a CESN per seed) and the protocol's models (or those of `models` it has) on a
-    task; writes the models, figures and GIF, returns (summary, runs)."""
+    task; writes the models, figures, GIF and the task's entry of out/summary.json (its results
+    and settings), returns (that entry, runs)."""
     spec, t0 = PROTOCOLS[protocol][task], time.perf_counter()
     seeds = seeds or (QUICK["seeds"] if quick else spec["seeds"])
     models = [m for m in MODELS if m not in ON_REQUEST] if models is None else models
@@ -1036,7 +1021,8 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
             runs = pool.starmap(run_model, jobs, chunksize=1)
     else:
         runs = [run_model(*job) for job in jobs]
-    save_trained(task, protocol, cesns, trained, settings, directory)
+    for seed, cesn in enumerate(cesns):    # beside the agents run_model saved
+        cesn.save(os.path.join(directory, f"{task}_cesn_seed{seed}.npz"))
     summary = summarize(task, runs)
     seed0 = {r["model"]: r["test"] for r in runs if r["seed"] == 0}
     shown = {m: seed0[m] for m in ("pd", "cesn", "darc", "ppo") if m in seed0}
@@ -1050,10 +1036,16 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
         fig.savefig(os.path.join(out, f"{task}_{name}.png"), dpi=110)
     print(f"\n## {task}, protocol {protocol} ({seeds} seeds; {time.perf_counter() - t0:.0f} s)"
           f"\n\n{markdown_table(task, summary)}\n", flush=True)
-    return {**summary, "stage1": stage1, "seconds": time.perf_counter() - t0,
-            "settings": {"protocol": protocol, "seeds": seeds, "cesn": cesns[0].config,
-                         "feedback": spec["feedback"], "augment": spec["augment"],
-                         "search": spec["search"], "models": models, **settings}}, runs
+    summary.update(stage1=stage1, seconds=time.perf_counter() - t0, settings=dict(
+        protocol=protocol, seeds=seeds, cesn=cesns[0].config, feedback=spec["feedback"],
+        augment=spec["augment"], search=spec["search"], models=models, **settings))
+    path, everything = os.path.join(out, "summary.json"), {}
+    if os.path.exists(path):   # one entry per task: running one task keeps the others'
+        with open(path) as f:
+            everything = json.load(f)
+    with open(path, "w") as f:
+        json.dump({**everything, task: summary}, f, indent=1)
+    return summary, runs
 
 
 def main(argv=None):
@@ -1081,17 +1073,11 @@ def main(argv=None):
     out = args.out or os.path.join("results", *["paper"] * (args.protocol == "paper"),
                                    *["quick"] * args.quick)
     os.makedirs(out, exist_ok=True)
-    path, summary = os.path.join(out, "summary.json"), {}
-    if os.path.exists(path):   # running one task keeps the others' results
-        with open(path) as f:
-            summary = json.load(f)
     t0 = time.perf_counter()
-    for task in (TASKS if args.task == "all" else [args.task]):
-        summary[task], _ = run_task(task, args.protocol, args.quick, args.seeds, args.episodes,
-                                    models, out, args.workers)
-        with open(path, "w") as f:
-            json.dump(summary, f, indent=1)
-    print(f"total {time.perf_counter() - t0:.0f} s; wrote {path} and the figures")
+    summary = {task: run_task(task, args.protocol, args.quick, args.seeds, args.episodes, models,
+                              out, args.workers)[0]
+               for task in (TASKS if args.task == "all" else [args.task])}
+    print(f"total {time.perf_counter() - t0:.0f} s; wrote {out}/summary.json and the figures")
     return summary
 
 

@@ -825,9 +825,8 @@ def test_load_trained_reproduces_the_committed_reaching_success(tmp_path):
             assert int(run.stdout.split()[-1]) == json.load(f)["reach"]["darc"]["success"]
     with pytest.raises(ValueError, match="no trained models"):
         darc.load_trained("reach", str(tmp_path))
-    (tmp_path / "models").mkdir()
-    (tmp_path / "models" / "reach.json").write_text(json.dumps({"format": "darc.trained/0"}))
-    with pytest.raises(ValueError, match="another version"):
+    (tmp_path / "summary.json").write_text(json.dumps({"obstacle": {}}))   # no reaching run
+    with pytest.raises(ValueError, match="no trained models for 'reach'"):
         darc.load_trained("reach", str(tmp_path))
 
 
