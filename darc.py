@@ -967,6 +967,21 @@ def animate(task, results, goals, path, episodes=(0,), stride=2, fps=15, dpi=60)
     return len(frames)
 
 
+def save_figures(task, runs, summary, sets, out):
+    """out/TASK.gif (seed 0's PD, CESN, DARC and PPO on the first test goals) and the figures
+    out/TASK_targets.png, _trajectories.png, _learning.png and, with DARC, _contexts.png."""
+    seed0 = {r["model"]: r["test"] for r in runs if r["seed"] == 0}
+    shown = {m: seed0[m] for m in ("pd", "cesn", "darc", "ppo") if m in seed0}
+    animate(task, shown, sets["test"], os.path.join(out, f"{task}.gif"), **ANIMATION[task])
+    figures = {"targets": plot_targets(task, sets),
+               "trajectories": plot_trajectories(task, runs, sets),
+               "learning": plot_learning(task, summary)}
+    if "darc" in seed0:
+        figures["contexts"] = plot_contexts(task, seed0["darc"], sets["test"])
+    for name, fig in figures.items():
+        fig.savefig(os.path.join(out, f"{task}_{name}.png"), dpi=110)
+
+
 # ---------------------------------------------------------------------------------------
 # One command: python darc.py [reach|obstacle|circle|all] [--quick] ...
 # ---------------------------------------------------------------------------------------
@@ -993,9 +1008,9 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
     and settings), returns (that entry, runs)."""
     spec, t0 = PROTOCOLS[protocol][task], time.perf_counter()
     seeds = seeds or (QUICK["seeds"] if quick else spec["seeds"])
-    models = [m for m in MODELS if m not in ON_REQUEST] if models is None else models
-    models = [m for m in MODELS if m in models and (m in ("pd", "cesn") or (m in TRAINED and m in
-                                                    spec) or (m == "search" and spec["search"]))]
+    offered = [m for m in MODELS if m in ("pd", "cesn") or (m in TRAINED and m in spec)
+               or (m == "search" and spec["search"])]
+    models = [m for m in offered if (m not in ON_REQUEST if models is None else m in models)]
     sets = target_sets(task)
     cesns = [protocol_cesn(protocol, task, s) for s in range(seeds)]
     stage1 = {name: [test_score(task, evaluate(None, task, goals, cesn=c)) for c in cesns]
@@ -1024,16 +1039,7 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
     for seed, cesn in enumerate(cesns):    # beside the agents run_model saved
         cesn.save(os.path.join(directory, f"{task}_cesn_seed{seed}.npz"))
     summary = summarize(task, runs)
-    seed0 = {r["model"]: r["test"] for r in runs if r["seed"] == 0}
-    shown = {m: seed0[m] for m in ("pd", "cesn", "darc", "ppo") if m in seed0}
-    animate(task, shown, sets["test"], os.path.join(out, f"{task}.gif"), **ANIMATION[task])
-    figures = {"targets": plot_targets(task, sets),
-               "trajectories": plot_trajectories(task, runs, sets),
-               "learning": plot_learning(task, summary)}
-    if "darc" in seed0:
-        figures["contexts"] = plot_contexts(task, seed0["darc"], sets["test"])
-    for name, fig in figures.items():
-        fig.savefig(os.path.join(out, f"{task}_{name}.png"), dpi=110)
+    save_figures(task, runs, summary, sets, out)
     print(f"\n## {task}, protocol {protocol} ({seeds} seeds; {time.perf_counter() - t0:.0f} s)"
           f"\n\n{markdown_table(task, summary)}\n", flush=True)
     summary.update(stage1=stage1, seconds=time.perf_counter() - t0, settings=dict(
