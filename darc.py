@@ -651,7 +651,7 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
         mean[:] = goals[:, None] / REACH
     std = np.full((n, phases, 2), float(init_std))
     best_plan, best_score, rollouts = mean.copy(), np.full(n, np.inf), 0
-    held = lambda plans: open_loop(np.repeat(plans, decisions // phases, axis=1))
+    play = lambda plans: open_loop(np.repeat(plans, decisions // phases, axis=1))
     for it in range(iterations):
         if it == 0 and candidates is not None:
             plans = np.repeat(candidates[None], n, axis=0)            # (n, m, phases, 2)
@@ -660,7 +660,7 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
             noise[:, 0] = 0.0     # the mean itself (at first, the CESN alone) stays a candidate
             plans = np.clip(mean[:, None] + std[:, None] * noise, -1.0, 1.0)
         m = plans.shape[1]
-        out = evaluate(held(plans.reshape(n * m, phases, 2)), task, np.repeat(goals, m, axis=0),
+        out = evaluate(play(plans.reshape(n * m, phases, 2)), task, np.repeat(goals, m, axis=0),
                        cesn=cesn, env_kw=env_kw)
         miss = tracking_errors(out["paths"]).mean(1) if task == "circle" else out["final_distance"]
         score = (miss + 1.0 * out["collision_steps"]).reshape(n, m)
@@ -671,7 +671,7 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
         best_plan[better], best_score[better] = plans[better, i[better]], score[better, i[better]]
         elite = np.take_along_axis(plans, order[:, :max(2, m // 4), None, None], axis=1)
         mean, std = elite.mean(axis=1), elite.std(axis=1) + 0.02    # a floor keeps it searching
-    result = evaluate(held(best_plan), task, goals, cesn=cesn, env_kw=env_kw)
+    result = evaluate(play(best_plan), task, goals, cesn=cesn, env_kw=env_kw)
     return {**result, "plan": best_plan, "rollouts": rollouts}
 
 
@@ -897,16 +897,18 @@ def plot_learning(task, summary):
     """Test-set success (or the circle's tracking error) of the mean action during training,
     seeds pooled, beside the search bound and the models that need no training."""
     fig, (ax,) = _figure(1, (5.0, 3.2))
-    key, scale = ("tracking_error", 1000) if task == "circle" else ("success", None)
+    circle = task == "circle"
     for model, s in summary.items():
-        if key + "_curve" in s:
-            e, v = np.array(s[key + "_curve"]).T
-            ax.plot(e, v * (scale or 1 / s["n"]), "o-", ms=3, color=COLORS[model], label=model)
+        curve = s.get("tracking_error_curve" if circle else "success_curve")
+        if curve:
+            e, v = np.array(curve).T
+            ax.plot(e, v * 1000 if circle else v / s["n"], "o-", ms=3, color=COLORS[model],
+                    label=model)
         elif model in ("pd", "cesn", "search"):
-            level = s[key + "_mean"] * scale if scale else s["success"] / s["n"]
+            level = s["tracking_error_mean"] * 1000 if circle else s["success"] / s["n"]
             ax.axhline(level, color=COLORS[model], ls="--", lw=1, label=model)
     ax.set_xlabel("training episodes")
-    ax.set_ylabel("tracking error (mm)" if scale else "share of test targets within 1 cm")
+    ax.set_ylabel("tracking error (mm)" if circle else "share of test targets within 1 cm")
     ax.set_title(f"{task}: learning curves (mean action)")
     ax.legend(fontsize=8)
     return fig

@@ -226,8 +226,8 @@ class Reacher2DVec:
     relative to its base. Per substep one pymunk.batch call reads the link velocities of every
     arm and one writes their torques, so the Python cost of a step does not grow with the
     number of arms (up to FEW_ARMS arms are read and written body by body, which is cheaper for
-    so few, with the same numbers). Collisions come from a collision handler: pymunk calls it only when a link
-    starts or stops touching its arm's sensor."""
+    so few, with the same numbers). Collisions come from a collision handler: pymunk calls it
+    only when a link starts or stops touching its arm's sensor."""
 
     def __init__(self, num_envs, obstacle=None, damping=DAMPING, dt=DT, substeps=SUBSTEPS,
                  seed=None, render_mode=None, render_envs=(0,)):
@@ -363,10 +363,11 @@ class Reacher2DVec:
         forearm angle, qdot1, qdot2, elbow x, elbow y): joint values are link 2's minus link
         1's. The cosines and sines of the three angles are taken once, for the tip and obs."""
         if self.num_envs <= FEW_ARMS:
-            rows = [(u.angle, f.angle, u.angular_velocity, f.angular_velocity, f.position)
-                    for u, f in self.links]
-            rec = np.array([(a1, a2 - a1, a2, w1, w2 - w1, *elbow)
-                            for a1, a2, w1, w2, elbow in rows])
+            rows = []
+            for upper, fore in self.links:
+                a1, a2, w1 = upper.angle, fore.angle, upper.angular_velocity
+                rows.append((a1, a2 - a1, a2, w1, fore.angular_velocity - w1, *fore.position))
+            rec = np.array(rows)
         else:
             self._state_buf.clear()
             pymunk.batch.get_space_bodies(self.space, self._STATE, self._state_buf)
@@ -538,11 +539,10 @@ class Reacher2D:
         self.vec._advance(a[None])
         self.steps += 1
         truncated = self.max_episode_steps is not None and self.steps >= self.max_episode_steps
-        obs = self.vec._obs()[0]
-        tx, ty, x, y = obs[8:12].tolist()    # the vector env's distance, in Python floats
-        distance = math.sqrt((x - tx) * (x - tx) + (y - ty) * (y - ty))
-        return obs, -distance, False, truncated, {"distance": distance,
-                                                  "collision": bool(self.vec._touching[0])}
+        (x, y), (tx, ty) = self.vec._tip[0].tolist(), self.vec._target[0].tolist()
+        distance = math.sqrt((x - tx) * (x - tx) + (y - ty) * (y - ty))   # _distance, in floats
+        return self.vec._obs()[0], -distance, False, truncated, {
+            "distance": distance, "collision": bool(self.vec._touching[0])}
 
 
 # ---------------------------------------------------------------------------------------
