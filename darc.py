@@ -10,6 +10,7 @@ import copy
 import json
 import multiprocessing
 import os
+import re
 import sys
 import time
 
@@ -519,14 +520,36 @@ def fit_task_cesn(task, seed=0, feedback=True, augment="relabel", **config):
 _CLEANRL = dict(hidden=(64, 64), rollout_steps=2048, epochs=10, minibatch_size=64,
                 gamma=0.99, gae_lambda=0.95, lr_actor=3e-4, lr_critic=3e-4)
 PPO_CONFIGS = {
-    # The paper's: actor and critic of four layers (two hidden), 2,000 transitions per update
-    # used over 100 epochs (read as 100 full-batch steps), Adam 1e-3 (actor) / 1e-4 (critic).
-    # Where it is silent: 32 units a layer (64 would triple the run's time), initial std e^-0.5
-    # (Spinning Up's, a PPO with the paper's separate learning rates and full-batch steps),
-    # CleanRL's gamma, GAE, clipping, annealing and normalisation, PyTorch's float32.
-    "paper": dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size=2000,
-                  gamma=0.99, gae_lambda=0.95, lr_actor=1e-3, lr_critic=1e-4,
-                  init_log_std=-0.5, dtype="float32"),
+    # The paper's PPO, completed by one of the two PPOs a 2024 paper with its numbers most
+    # plausibly ran (see the research record for both, measured). The paper's numbers: actor and
+    # critic of four layers (two hidden), 2,000 transitions per update used over 100 epochs
+    # (read as 100 full-batch steps), Adam 1e-3 (actor) / 1e-4 (critic).
+    # Spinning Up's PPO (spinup/algos/pytorch/ppo) for the rest: 64 x 64 tanh, gamma 0.99, GAE
+    # lambda 0.97, a learned log std from -0.5, the policy's steps stopped once the approximate
+    # KL passes 1.5 x 0.01, the critic fitting rewards-to-go with a plain mean squared error
+    # (vf_coef 2 turns 0.5 vf_coef (V - R)^2 into it), PyTorch's Adam epsilon and float32; no
+    # learning-rate annealing, gradient clipping, or observation or reward normalisation.
+    "spinning_up": dict(hidden=(64, 64), rollout_steps=2000, epochs=100, minibatch_size=2000,
+                        gamma=0.99, gae_lambda=0.97, clip=0.2, vf_coef=2.0, lr_actor=1e-3,
+                        lr_critic=1e-4, anneal_lr=False, max_grad_norm=None, adam_eps=1e-8,
+                        init_log_std=-0.5, normalize_obs=False, scale_rewards=False,
+                        dtype="float32", target_kl=0.01, returns="rewards_to_go"),
+    # PPO-PyTorch's (nikhilbarhate99/PPO-PyTorch) for the rest: 64 x 64 tanh, a tanh on the
+    # mean, a fixed std of 0.6 lowered by 0.05 every 250,000 steps down to 0.1, gamma 0.99,
+    # Monte Carlo returns standardised over the rollout with advantage = return - V, loss
+    # -min(...) + 0.5 MSE - 0.01 entropy (vf_coef 1), PyTorch's Adam epsilon and float32; no
+    # annealing, gradient clipping, or observation or reward normalisation.
+    "ppo_pytorch": dict(hidden=(64, 64), rollout_steps=2000, epochs=100, minibatch_size=2000,
+                        gamma=0.99, clip=0.2, ent_coef=0.01, vf_coef=1.0, lr_actor=1e-3,
+                        lr_critic=1e-4, anneal_lr=False, max_grad_norm=None, adam_eps=1e-8,
+                        normalize_obs=False, scale_rewards=False, dtype="float32",
+                        returns="normalized_mc", fixed_std=0.6, std_decay=(0.05, 250_000, 0.1),
+                        tanh_mean=True),
+    # The paper's numbers completed by CleanRL (committed until the readings above were
+    # measured): its std collapsed to about 0.002 with no KL stop.
+    "paper_cleanrl": dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size=2000,
+                          gamma=0.99, gae_lambda=0.95, lr_actor=1e-3, lr_critic=1e-4,
+                          init_log_std=-0.5, dtype="float32"),
     # Ours, from CleanRL's. "short": a reaching episode has two decisions, so returns are Monte
     # Carlo (gamma = lambda = 1), updates come often (4 decisions per env, 30 epochs) and a small
     # initial std explores around the CESN alone. "long" (20-60 decisions): discounting, GAE
@@ -542,18 +565,19 @@ PPO_CONFIGS = {
 # per task: training seeds (each with its own CESN), the CESN's inputs and augmentation, the
 # search bound's phases (None: no search), and per trained model its episodes, TaskEnv
 # options (env), PPO settings (ppo, ppo_kw) and decision period (k: the task's unless given).
+PAPER_PPO = "spinning_up"    # the paper's PPO as its reference runs it
 PROTOCOLS = {
     "paper": {
         "num_envs": 50,    # 50 envs x 40 decisions: the paper's 2,000 transitions per update
         "reach": dict(seeds=2, feedback=False, augment=None, search=dict(phases=2),
-                      darc=dict(episodes=50_000, env=dict(action="context"), ppo="paper"),
-                      ppo=dict(episodes=200_000, env={}, ppo="paper")),
+                      darc=dict(episodes=50_000, env=dict(action="context"), ppo=PAPER_PPO),
+                      ppo=dict(episodes=200_000, env={}, ppo=PAPER_PPO)),
         "obstacle": dict(seeds=4, feedback=True, augment="paper", search=dict(phases=4),
-                         darc=dict(episodes=50_000, env=dict(action="context"), ppo="paper"),
-                         ppo=dict(episodes=200_000, env={}, ppo="paper")),
+                         darc=dict(episodes=50_000, env=dict(action="context"), ppo=PAPER_PPO),
+                         ppo=dict(episodes=200_000, env={}, ppo=PAPER_PPO)),
         "circle": dict(seeds=3, feedback=True, augment="paper", search=None,
-                       darc=dict(episodes=30_000, env=dict(action="context"), ppo="paper"),
-                       ppo=dict(episodes=30_000, env={}, ppo="paper")),
+                       darc=dict(episodes=30_000, env=dict(action="context"), ppo=PAPER_PPO),
+                       ppo=dict(episodes=30_000, env={}, ppo=PAPER_PPO)),
     },
     # Each change was measured over 4 seeds (docs/research.md).
     "ours": {
@@ -589,14 +613,16 @@ PAPER = {   # the paper's results, to print beside ours
 }
 
 
-def model_settings(protocol, task, model, quick=False):
-    """What a protocol trains for one model: episodes, TaskEnv options, PPO settings, k and the
-    number of parallel envs."""
+def model_settings(protocol, task, model, quick=False, ppo_config=None):
+    """What a protocol trains for one model: episodes, TaskEnv options, PPO settings (those of
+    PPO_CONFIGS[ppo_config] instead, if given), k and the number of parallel envs."""
     if model not in TRAINED or model not in PROTOCOLS[protocol][task]:
         raise ValueError(f"the {protocol!r} protocol trains no {model!r} on {task!r}")
     m = PROTOCOLS[protocol][task][model]
+    ppo_kw = PPO_CONFIGS[ppo_config] if ppo_config else {**PPO_CONFIGS[m["ppo"]],
+                                                          **m.get("ppo_kw", {})}
     return dict(episodes=QUICK["episodes"][task] if quick else m["episodes"], env_kw=m["env"],
-                ppo_kw={**PPO_CONFIGS[m["ppo"]], **m.get("ppo_kw", {})}, k=m.get("k"),
+                ppo_kw=ppo_kw, k=m.get("k"),
                 num_envs=PROTOCOLS[protocol]["num_envs"])
 
 
@@ -679,6 +705,7 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
 # Experiments: every model on a task's test goals (paper Section 5)
 # ---------------------------------------------------------------------------------------
 CURVE_POINTS = 10     # test-set evaluations during each training run
+HISTORY = ("episodes", "std", "approx_kl", "policy_steps")   # kept of every PPO update
 
 
 def evaluate_pd(task, goals):
@@ -707,12 +734,13 @@ def test_score(task, result):
 
 
 def run_model(task, model, seed, protocol, cesn, sets, quick=False, save_dir=None,
-              episodes=None, env_kw=None, ppo_kw=None):
+              episodes=None, env_kw=None, ppo_kw=None, ppo_config=None):
     """One model with one seed (and that seed's CESN): PD, the CESN alone and the search need no
     training; DARC, PPO and PPO at k = 1 train as the protocol says (episodes, and entries of
-    env_kw and ppo_kw, override its settings) and are evaluated with their mean action, also
+    env_kw and ppo_kw, override its settings; ppo_config names a PPO_CONFIGS entry to train
+    with instead of the protocol's) and are evaluated with their mean action, also
     CURVE_POINTS times during training. Returns per-episode results."""
-    t0, curve, held = time.perf_counter(), [], None
+    t0, curve, held, history = time.perf_counter(), [], None, None
     if model == "pd":
         test = evaluate_pd(task, sets["test"])
     elif model == "cesn":
@@ -722,7 +750,7 @@ def run_model(task, model, seed, protocol, cesn, sets, quick=False, save_dir=Non
         test, held = (search_contexts(task, sets[s], cesn, seed=seed, **config)
                       for s in ("test", "heldout"))
     else:
-        m = model_settings(protocol, task, model, quick)
+        m = model_settings(protocol, task, model, quick, ppo_config)
         episodes, env_kw = episodes or m["episodes"], {**m["env_kw"], **(env_kw or {})}
         net, k = (cesn if model == "darc" else None), m["k"]
         every = max(1, episodes // CURVE_POINTS)
@@ -733,20 +761,25 @@ def run_model(task, model, seed, protocol, cesn, sets, quick=False, save_dir=Non
                 curve.append((entry["episodes"], test_score(task, run(agent, sets["test"]))))
                 print(f"  {task:8s} {model:6s} seed {seed}  episodes {entry['episodes']:6d}/"
                       f"{episodes}  mean return {entry['mean_return']:8.2f}  test "
-                      f"{curve[-1][1]:.4g}  {time.perf_counter() - t0:6.1f} s", flush=True)
+                      f"{curve[-1][1]:.4g}  std {entry['std']:.3g}  "
+                      f"{time.perf_counter() - t0:6.1f} s", flush=True)
 
-        agent, history = train(task, sets["test"], episodes, cesn=net, k=k, seed=seed,
+        agent, updates = train(task, sets["test"], episodes, cesn=net, k=k, seed=seed,
                                num_envs=m["num_envs"], log_every=0, callback=progress,
                                env_kw=env_kw, **{**m["ppo_kw"], **(ppo_kw or {})})
         test = run(agent, sets["test"])
-        if not curve or curve[-1][0] != history[-1]["episodes"]:
-            curve.append((history[-1]["episodes"], test_score(task, test)))
+        if not curve or curve[-1][0] != updates[-1]["episodes"]:
+            curve.append((updates[-1]["episodes"], test_score(task, test)))
+        # Per update: the policy's std, the approximate KL of its steps, how many it took.
+        history = {key: [round(u[key], 6) if key != "episodes" else u[key] for u in updates]
+                   for key in HISTORY}
         held = run(agent, sets["heldout"]) if "heldout" in sets else None
         if save_dir is not None:
             agent.save(os.path.join(save_dir, f"{task}_{model}_seed{seed}.npz"))
     return {"task": task, "model": model, "seed": seed, "test": test, "heldout": held,
-            "curve": curve, "seconds": time.perf_counter() - t0,
-            "episodes": episodes if model in TRAINED else 0}
+            "curve": curve, "history": history, "seconds": time.perf_counter() - t0,
+            "episodes": episodes if model in TRAINED else 0,
+            "environment": numeric_environment()}
 
 
 def load_trained(task, directory="results"):
@@ -808,6 +841,7 @@ def summarize(task, runs):
             else:
                 values, key = curves[:, :, 1].sum(0).astype(int).tolist(), "success_curve"
             entry[key] = [[e, v] for e, v in zip(episodes, values)]
+            entry["history"] = [r["history"] for r in mine]   # one per seed
         out[model] = entry
     return out
 
@@ -894,9 +928,13 @@ def plot_trajectories(task, runs, sets, n=10):
 
 
 def plot_learning(task, summary):
-    """Test-set success (or the circle's tracking error) of the mean action during training,
-    seeds pooled, beside the search bound and the models that need no training."""
-    fig, (ax,) = _figure(1, (5.0, 3.2))
+    """Above: test-set success (or the circle's tracking error) of the mean action during
+    training, seeds pooled, beside the search bound and the models that need no training.
+    Below: the policy's std at every PPO update, one line per seed (a std that collapses
+    stops exploring)."""
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(5.0, 4.6), layout="constrained")
+    ax, ax_std = fig.subplots(2, 1, sharex=True, height_ratios=(2, 1))
     circle = task == "circle"
     for model, s in summary.items():
         curve = s.get("tracking_error_curve" if circle else "success_curve")
@@ -904,13 +942,18 @@ def plot_learning(task, summary):
             e, v = np.array(curve).T
             ax.plot(e, v * 1000 if circle else v / s["n"], "o-", ms=3, color=COLORS[model],
                     label=model)
+            for seed, h in enumerate(s["history"]):
+                ax_std.plot(h["episodes"], h["std"], color=COLORS[model], lw=0.8,
+                            label=model if seed == 0 else None)
         elif model in ("pd", "cesn", "search"):
             level = s["tracking_error_mean"] * 1000 if circle else s["success"] / s["n"]
             ax.axhline(level, color=COLORS[model], ls="--", lw=1, label=model)
-    ax.set_xlabel("training episodes")
     ax.set_ylabel("tracking error (mm)" if circle else "share of test targets within 1 cm")
     ax.set_title(f"{task}: learning curves (mean action)")
     ax.legend(fontsize=8)
+    ax_std.set_yscale("log")
+    ax_std.set_ylabel("policy std")
+    ax_std.set_xlabel("training episodes")
     return fig
 
 
@@ -988,6 +1031,70 @@ def save_figures(task, runs, summary, sets, out):
 # One command: python darc.py [reach|obstacle|circle|all] [--quick] ...
 # ---------------------------------------------------------------------------------------
 BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+# PPO turns last-bit differences into other policies, and both OpenBLAS (its GEMM kernels) and
+# NumPy (its exp and tanh loops) choose their code by CPU: a machine with AVX-512 trained to
+# other numbers than one without. These settings choose the AVX2 paths on every x86-64 CPU that
+# has AVX2. OpenBLAS and NumPy read them when they load, so the command re-executes itself with
+# them (pin_numeric_paths) and its spawned workers inherit them.
+NUMERIC_PINS = {"OPENBLAS_CORETYPE": "Haswell",
+                "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR"}
+
+
+def _cpu_features():
+    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+    return __cpu_features__, __cpu_dispatch__
+
+
+def pins_apply():
+    """True on an x86-64 CPU with AVX2, where NUMERIC_PINS select the same code everywhere."""
+    import platform
+    return platform.machine().lower() in ("x86_64", "amd64") and _cpu_features()[0]["AVX2"]
+
+
+def pin_numeric_paths():
+    """Re-execute this process's command with NUMERIC_PINS set, where they apply and are unset."""
+    if pins_apply() and any(os.environ.get(k) != v for k, v in NUMERIC_PINS.items()):
+        sys.stdout.flush()
+        os.execve(sys.executable, sys.orig_argv, {**os.environ, **NUMERIC_PINS})
+
+
+def _openblas_core():
+    """The kernel set OpenBLAS runs with (e.g. "Haswell"), None if NumPy's BLAS is another."""
+    import ctypes
+    try:
+        with open("/proc/self/maps") as f:
+            libs = {line.split()[-1] for line in f if "openblas" in line.lower()}
+    except OSError:
+        libs = set()
+    for lib in libs:
+        for name in ("scipy_openblas_get_corename64_", "scipy_openblas_get_corename",
+                     "openblas_get_corename64_", "openblas_get_corename"):
+            try:
+                get = getattr(ctypes.CDLL(lib), name)
+            except (OSError, AttributeError):
+                continue
+            get.restype = ctypes.c_char_p
+            return get().decode()
+    return None
+
+
+def numeric_environment():
+    """What this process computes with: versions, the BLAS and its kernels, NumPy's SIMD
+    targets, the pins and the thread settings (summary.json keeps it, run.log prints it)."""
+    import platform
+    import matplotlib
+    import pymunk
+    blas = np.show_config(mode="dicts")["Build Dependencies"]["blas"]
+    features, dispatch = _cpu_features()
+    return {"python": platform.python_version(), "numpy": np.__version__,
+            "pymunk": pymunk.version, "matplotlib": matplotlib.__version__,
+            "machine": platform.machine(), "blas": f"{blas['name']} {blas['version']}",
+            "blas_core": _openblas_core(),
+            "simd": [name for name in dispatch if features.get(name)],
+            "pinned": all(os.environ.get(k) == v for k, v in NUMERIC_PINS.items()),
+            "env": {name: os.environ[name] for name in (*NUMERIC_PINS, *BLAS_THREADS,
+                                                        "OPENBLAS_L2_SIZE")
+                    if name in os.environ}}
 
 
 def worker_pool(workers):
@@ -1001,6 +1108,13 @@ def worker_pool(workers):
     finally:
         for name in added:
             del os.environ[name]
+
+
+def summary_json(summary):
+    """summary.json's text: indented, with every list of numbers on one line (the training
+    histories hold one number per PPO update)."""
+    one_line = lambda m: "[" + " ".join(m.group(1).split()) + "]"
+    return re.sub(r"\[\s+([-+0-9.eE,\s]+?)\s+\]", one_line, json.dumps(summary, indent=1))
 
 
 def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, models=None,
@@ -1044,7 +1158,12 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
     save_figures(task, runs, summary, sets, out)
     print(f"\n## {task}, protocol {protocol} ({seeds} seeds; {time.perf_counter() - t0:.0f} s)"
           f"\n\n{markdown_table(task, summary)}\n", flush=True)
-    summary.update(stage1=stage1, seconds=time.perf_counter() - t0, settings=dict(
+    # What the runs computed with: this process's environment, and the workers' (each distinct).
+    environment = numeric_environment()
+    environment["workers"] = [e for i, e in enumerate(r["environment"] for r in runs)
+                              if e not in [r["environment"] for r in runs[:i]]]
+    summary.update(stage1=stage1, seconds=time.perf_counter() - t0, environment=environment,
+                   settings=dict(
         protocol=protocol, seeds=seeds, cesn=cesns[0].config, feedback=spec["feedback"],
         augment=spec["augment"], search=spec["search"], models=models, **settings))
     path, everything = os.path.join(out, "summary.json"), {}
@@ -1052,11 +1171,13 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
         with open(path) as f:
             everything = json.load(f)
     with open(path, "w") as f:
-        json.dump({**everything, task: summary}, f, indent=1)
+        f.write(summary_json({**everything, task: summary}))
     return summary, runs
 
 
-def main(argv=None):
+def main(argv=None, pin=False):
+    """The command line. pin: re-execute the command with NUMERIC_PINS first (as
+    `python darc.py` does), unless --unpinned."""
     parser = argparse.ArgumentParser(description="Reproduce the DARC paper's experiments.")
     parser.add_argument("task", nargs="?", default="all", choices=("all", *TASKS))
     parser.add_argument("--protocol", default="ours", choices=tuple(PROTOCOLS),
@@ -1072,7 +1193,13 @@ def main(argv=None):
                         "--quick)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="parallel training processes")
+    parser.add_argument("--unpinned", action="store_true", help="run with this CPU's fastest "
+                        "BLAS kernels and SIMD loops instead of NUMERIC_PINS (training then "
+                        "differs from the committed runs within the seeds' spread)")
     args = parser.parse_args(argv)
+    if pin and not args.unpinned:
+        pin_numeric_paths()
+    print("numeric environment: " + json.dumps(numeric_environment()), flush=True)
     if any(v is not None and v < 1 for v in (args.seeds, args.episodes)):
         parser.error("--seeds and --episodes must be positive")
     models = None if args.models is None else args.models.split(",")
@@ -1090,4 +1217,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    main(sys.argv[1:], pin=True)

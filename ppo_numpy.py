@@ -6,11 +6,14 @@ Single file, imports only numpy, so it can be copied alone into another project.
     history = agent.learn(env, total_steps=100_000)   # Gymnasium-style env, list or vector env
     action = agent.act(obs)                           # mean action, clipped to [-1, 1]
 
-The algorithm is Schulman et al. (2017) with the usual details of CleanRL's continuous PPO:
-orthogonal initialisation, a state-independent log standard deviation, GAE, per-minibatch
-advantage normalisation, global-norm gradient clipping, running observation normalisation and
-reward scaling by the standard deviation of a running discounted return, linear learning-rate
-annealing. The value loss is not clipped.
+The algorithm is Schulman et al. (2017). By default it has the usual details of CleanRL's
+continuous PPO: orthogonal initialisation, a state-independent log standard deviation, GAE,
+per-minibatch advantage normalisation, global-norm gradient clipping, running observation
+normalisation and reward scaling by the standard deviation of a running discounted return,
+linear learning-rate annealing. The value loss is not clipped. Options give the details of two
+other PPOs: Spinning Up's (an update's policy steps stop early on the approximate KL, the critic
+fits rewards-to-go) and PPO-PyTorch's (nikhilbarhate99: a fixed, scheduled std, a tanh on the
+mean, normalised Monte Carlo returns).
 """
 import json
 import time
@@ -203,42 +206,74 @@ class PPO:
       lr_actor        Adam learning rate of the actor (and log std)         [1e-5, 1e-3]
       lr_critic       Adam learning rate of the critic                      [1e-5, 1e-3]
       anneal_lr       decay both learning rates linearly to zero
-      max_grad_norm   global gradient-norm clip, per network                [0.5, 5]
+      max_grad_norm   global gradient-norm clip, per network (None: none)   [0.5, 5]
+      adam_eps        Adam's epsilon (CleanRL 1e-5, PyTorch's default 1e-8)
       init_log_std    initial log standard deviation of the policy          [-3, 0]
                       (below -1 when the action corrects a good default, as DARC's does)
       normalize_obs   standardise observations with running statistics (clipped at +-10)
       scale_rewards   divide rewards by the std of a running discounted return
       dtype           the networks' float type: "float32" runs an update about 2.7x faster
                       on a CPU (as PyTorch does by default), "float64" checks gradients exactly
-    The DARC paper's setting: PPO(..., rollout_steps=2000, epochs=100, lr_actor=1e-3,
-    lr_critic=1e-4); minibatch_size=2000 reads its "batch of 2000 transitions ... over 100
-    epochs" as 100 full-batch gradient steps per update.
+    Spinning Up's details:
+      target_kl       stop an update's policy steps once the approximate KL between the
+                      rollout's policy and the current one passes 1.5 target_kl (the critic
+                      takes all its steps); None: never                     [0.01, 0.05]
+      returns         the critic's target and the advantage:
+                      "gae": A by GAE, target A + V (CleanRL);
+                      "rewards_to_go": A by GAE, target the discounted return, bootstrapped
+                      where a rollout cuts an episode (Spinning Up);
+                      "normalized_mc": target the discounted return within the rollout (no
+                      bootstrap), standardised over it, and A = target - V, not normalised
+                      (PPO-PyTorch)
+    PPO-PyTorch's:
+      fixed_std       a fixed policy std instead of a learned log std (None: learned)
+      std_decay       (step, every, floor): the fixed std falls by step every `every`
+                      environment steps, down to floor
+      tanh_mean       squash the policy's mean with tanh
     """
+
+    RETURNS = ("gae", "rewards_to_go", "normalized_mc")
 
     def __init__(self, obs_dim, act_dim, hidden=(64, 64), seed=0, rollout_steps=2048, epochs=10,
                  minibatch_size=64, gamma=0.99, gae_lambda=0.95, clip=0.2, ent_coef=0.0,
                  vf_coef=0.5, lr_actor=3e-4, lr_critic=3e-4, anneal_lr=True, max_grad_norm=0.5,
-                 init_log_std=0.0, normalize_obs=True, scale_rewards=True, dtype="float64"):
+                 adam_eps=1e-5, init_log_std=0.0, normalize_obs=True, scale_rewards=True,
+                 dtype="float64", target_kl=None, returns="gae", fixed_std=None, std_decay=None,
+                 tanh_mean=False):
         self.config = dict(obs_dim=obs_dim, act_dim=act_dim, hidden=tuple(hidden), seed=seed,
                            rollout_steps=rollout_steps, epochs=epochs,
                            minibatch_size=minibatch_size, gamma=gamma, gae_lambda=gae_lambda,
                            clip=clip, ent_coef=ent_coef, vf_coef=vf_coef, lr_actor=lr_actor,
                            lr_critic=lr_critic, anneal_lr=anneal_lr, max_grad_norm=max_grad_norm,
-                           init_log_std=init_log_std, normalize_obs=normalize_obs,
-                           scale_rewards=scale_rewards, dtype=str(np.dtype(dtype)))
+                           adam_eps=adam_eps, init_log_std=init_log_std,
+                           normalize_obs=normalize_obs, scale_rewards=scale_rewards,
+                           dtype=str(np.dtype(dtype)), target_kl=target_kl, returns=returns,
+                           fixed_std=fixed_std,
+                           std_decay=None if std_decay is None else tuple(std_decay),
+                           tanh_mean=tanh_mean)
         for name, value in self.config.items():
             setattr(self, name, value)
         if min(obs_dim, act_dim, rollout_steps, epochs, minibatch_size) < 1:
             raise ValueError("obs_dim, act_dim, rollout_steps, epochs and minibatch_size "
                              "must be positive")
+        if returns not in self.RETURNS:
+            raise ValueError(f"returns must be one of {self.RETURNS}, got {returns!r}")
+        if not (target_kl is None or target_kl > 0) or not (fixed_std is None or fixed_std > 0):
+            raise ValueError("target_kl and fixed_std must be positive (or None)")
+        if std_decay is not None and (fixed_std is None or len(std_decay) != 3
+                                      or not std_decay[1] > 0):
+            raise ValueError("std_decay is (step, every, floor) for a fixed_std")
         self.rng = np.random.default_rng(seed)
         sizes = (obs_dim, *hidden)
         self.actor = MLP((*sizes, act_dim), 0.01, self.rng, dtype)
         self.critic = MLP((*sizes, 1), 1.0, self.rng, dtype)
-        self.log_std = np.full(act_dim, float(init_log_std))
+        self.log_std = np.full(act_dim, float(init_log_std if fixed_std is None
+                                              else np.log(fixed_std)))
         self.log_std_grad = np.zeros(act_dim)
-        self.actor_opt = Adam([self.actor.params, self.log_std], lr_actor)
-        self.critic_opt = Adam([self.critic.params], lr_critic)
+        # A fixed std is no parameter: the actor's optimiser leaves it alone.
+        learned = [self.actor.params] + [self.log_std] * (fixed_std is None)
+        self.actor_opt = Adam(learned, lr_actor, eps=adam_eps)
+        self.critic_opt = Adam([self.critic.params], lr_critic, eps=adam_eps)
         self.obs_rms = RunningMeanStd((obs_dim,))
         self.ret_rms = RunningMeanStd()
         self.total_steps = 0
@@ -262,11 +297,23 @@ class PPO:
         """The policy's action for one observation (obs_dim,) or a batch (n, obs_dim):
         the mean if deterministic, else a sample; clipped to [-1, 1]."""
         obs = self._check_obs(obs)
-        mean = self.actor.forward(self.normalize(np.atleast_2d(obs)))[0]
+        mean = self.mean(self.normalize(np.atleast_2d(obs)))[0]
         if not deterministic:
             mean = mean + np.exp(self.log_std) * self.rng.standard_normal(mean.shape)
         a = np.clip(mean, -1.0, 1.0)
         return a[0] if obs.ndim == 1 else a
+
+    def mean(self, x):
+        """The policy's mean for normalised observations x, and the actor's cache."""
+        out, cache = self.actor.forward(x)
+        return (np.tanh(out) if self.tanh_mean else out), cache
+
+    def current_std(self):
+        """The fixed std after std_decay's steps so far (PPO-PyTorch rounds it to 4 digits)."""
+        if self.std_decay is None:
+            return self.fixed_std
+        step, every, floor = self.std_decay
+        return max(floor, round(self.fixed_std - step * (self.total_steps // every), 4))
 
     def value(self, obs):
         return self.critic.forward(self.normalize(self._check_obs(np.atleast_2d(obs))))[0][:, 0]
@@ -279,11 +326,12 @@ class PPO:
         L = -mean(min(rho A, clip(rho, 1-eps, 1+eps) A)) + vf_coef mean((V - R)^2) / 2
             - ent_coef H,   rho = exp(log pi(a|s) - log pi_old(a|s))."""
         n = len(obs)
-        mean, a_cache = self.actor.forward(obs)
+        mean, a_cache = self.mean(obs)
         v, c_cache = self.critic.forward(obs)
         std = np.exp(self.log_std)
         z = (act - mean) / std
         logp = -0.5 * np.sum(z ** 2, axis=1) - np.sum(self.log_std) - 0.5 * self.act_dim * LOG_2PI
+        log_ratio = (logp - old_logp).astype(np.float64)
         ratio = np.exp(logp - old_logp)
         clipped = np.clip(ratio, 1 - self.clip, 1 + self.clip)
         pg_loss = -np.mean(np.minimum(ratio * adv, clipped * adv))
@@ -294,37 +342,53 @@ class PPO:
 
         # The min() passes the gradient of the unclipped term when it is the smaller one.
         dlogp = -(adv * ratio * (ratio * adv <= clipped * adv)) / n
-        self.actor.backward(a_cache, dlogp[:, None] * z / std)        # dlogp/dmean = z / std
+        dmean = dlogp[:, None] * z / std                              # dlogp/dmean = z / std
+        if self.tanh_mean:
+            dmean = dmean * (1.0 - mean ** 2)                         # tanh' = 1 - tanh^2
+        self.actor.backward(a_cache, dmean)
         self.log_std_grad[:] = dlogp @ (z ** 2 - 1) - self.ent_coef   # dlogp/dlog_std = z^2 - 1
         self.critic.backward(c_cache, (self.vf_coef * v_err / n)[:, None])
+        # KL(old || new) estimated as Spinning Up does, mean(log pi_old - log pi), from the
+        # log-probabilities: the ratio itself underflows in float32 once the policy moved far.
         stats = {"pg_loss": pg_loss, "v_loss": v_loss, "entropy": entropy,
-                 "approx_kl": float(np.mean((ratio - 1) - np.log(ratio))),
+                 "approx_kl": -float(np.mean(log_ratio)),
                  "clip_frac": float(np.mean(np.abs(ratio - 1) > self.clip))}
         return loss, stats
 
     def update(self, obs, act, logp, adv, ret):
-        """epochs passes of minibatch gradient steps over one rollout (flattened arrays)."""
-        n, stats = len(obs), []
+        """epochs passes of minibatch gradient steps over one rollout (flattened arrays). With
+        target_kl the policy's steps stop, as Spinning Up's do, at the first minibatch whose
+        approximate KL passes 1.5 target_kl; the critic's go on."""
+        n, stats, policy_steps, stopped = len(obs), [], 0, False
+        actor_grads = [self.actor.grad] + [self.log_std_grad] * (self.fixed_std is None)
         for _ in range(self.epochs):
             order = self.rng.permutation(n)
             for start in range(0, n, self.minibatch_size):
                 idx = order[start:start + self.minibatch_size]
                 a = adv[idx]
-                a = (a - a.mean()) / (a.std() + 1e-8)
+                if self.returns != "normalized_mc":
+                    a = (a - a.mean()) / (a.std() + 1e-8)
                 loss, s = self.loss_and_grad(obs[idx], act[idx], logp[idx], a, ret[idx])
                 if not np.isfinite(loss):
                     raise FloatingPointError(f"PPO loss became {loss} after {self.total_steps} "
                                              "steps; training stopped")
-                clip_grad_norm([self.actor.grad, self.log_std_grad], self.max_grad_norm)
-                clip_grad_norm([self.critic.grad], self.max_grad_norm)
-                self.actor_opt.step([self.actor.grad, self.log_std_grad])
+                stopped = stopped or (self.target_kl is not None
+                                      and s["approx_kl"] > 1.5 * self.target_kl)
+                if not stopped:
+                    if self.max_grad_norm is not None:
+                        clip_grad_norm(actor_grads, self.max_grad_norm)
+                    self.actor_opt.step(actor_grads)
+                    policy_steps += 1
+                if self.max_grad_norm is not None:
+                    clip_grad_norm([self.critic.grad], self.max_grad_norm)
                 self.critic_opt.step([self.critic.grad])
                 stats.append(s)
         if not all(np.all(np.isfinite(p)) for p in (self.actor.params, self.critic.params,
                                                     self.log_std)):
             raise FloatingPointError(f"a PPO parameter became NaN or inf after "
                                      f"{self.total_steps} steps; training stopped")
-        return {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
+        out = {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
+        return {**out, "policy_steps": policy_steps, "std": float(np.exp(self.log_std).mean())}
 
     # -- training ------------------------------------------------------------------------
     def learn(self, env, total_steps, callback=None, log_every=1, seed=None):
@@ -350,13 +414,15 @@ class PPO:
             if self.anneal_lr:
                 frac = 1.0 - update / n_updates
                 self.actor_opt.lr, self.critic_opt.lr = frac * self.lr_actor, frac * self.lr_critic
+            if self.fixed_std is not None:
+                self.log_std[:] = np.log(self.current_std())
             finished, t0 = [], time.perf_counter()
             std = np.exp(self.log_std)     # fixed during a rollout
             for t in range(T):
                 if self.normalize_obs:
                     self.obs_rms.update(obs)
                 x = self.normalize(obs)
-                mean = self.actor.forward(x)[0]
+                mean = self.mean(x)[0]
                 eps = self.rng.standard_normal(mean.shape)
                 act = mean + std * eps
                 buf["obs"][t], buf["act"][t], buf["eps"][t] = x, act, eps
@@ -390,8 +456,7 @@ class PPO:
             next_val = np.where(buf["end"] > 0, buf["end_val"], next_val)
             self.total_steps += T * n_env
             episodes += len(finished)
-            adv, ret = compute_gae(buf["rew"], val, next_val, buf["end"],
-                                   self.gamma, self.gae_lambda)
+            adv, ret = self.targets(buf["rew"], val, next_val, buf["end"])
             flat = lambda a: a.reshape(T * n_env, *a.shape[2:])
             stats = self.update(flat(buf["obs"]), flat(buf["act"]), flat(logp),
                                 flat(adv), flat(ret))
@@ -404,12 +469,28 @@ class PPO:
             history.append(entry)
             if log_every and (update % log_every == 0 or update == n_updates - 1):
                 print(f"steps {entry['steps']:>8d}  episodes {episodes:>6d}  "
-                      f"return {entry['mean_return']:9.3f}  kl {entry['approx_kl']:.4f}  "
+                      f"return {entry['mean_return']:9.3f}  std {entry['std']:.3g}  "
+                      f"kl {entry['approx_kl']:.4f}  "
                       f"clip {entry['clip_frac']:.3f}  expl.var {entry['explained_var']:6.3f}  "
                       f"{entry['sps']:7.0f} steps/s", flush=True)
             if callback is not None and callback(self, entry) is False:
                 break
         return history
+
+    def targets(self, rew, val, next_val, end):
+        """The advantages and the critic's targets of a rollout (T, num_envs), as `returns`
+        says. Rewards-to-go are GAE's targets with lambda = 1; Monte Carlo returns are the
+        same with every value zero (no bootstrap at a rollout's end), standardised with
+        PyTorch's (unbiased) std as PPO-PyTorch does."""
+        if self.returns == "gae":
+            return compute_gae(rew, val, next_val, end, self.gamma, self.gae_lambda)
+        if self.returns == "rewards_to_go":
+            adv = compute_gae(rew, val, next_val, end, self.gamma, self.gae_lambda)[0]
+            return adv, compute_gae(rew, val, next_val, end, self.gamma, 1.0)[1]
+        zero = np.zeros_like(val)
+        ret = compute_gae(rew, zero, zero, end, self.gamma, 1.0)[1]
+        ret = (ret - ret.mean()) / (ret.std(ddof=1) + 1e-7)
+        return ret - val, ret
 
     # -- saving --------------------------------------------------------------------------
     def save(self, path):

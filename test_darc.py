@@ -351,14 +351,16 @@ def test_mlp_backward_matches_finite_differences():
     assert rel_error(net.grad, numerical_grad(loss, net.params)) < 1e-6
 
 
-def test_ppo_loss_gradient_matches_finite_differences():
+@pytest.mark.parametrize("tanh_mean", [False, True])
+def test_ppo_loss_gradient_matches_finite_differences(tanh_mean):
     rng = np.random.default_rng(1)
-    agent = ppo.PPO(6, 2, hidden=(8, 8), seed=1, ent_coef=0.01, vf_coef=0.7)
+    agent = ppo.PPO(6, 2, hidden=(8, 8), seed=1, ent_coef=0.01, vf_coef=0.7, tanh_mean=tanh_mean)
     for p in (agent.actor.params, agent.critic.params):
         p += 0.3 * rng.standard_normal(p.shape)
     agent.log_std[:] = [-0.3, 0.2]
     obs, act = rng.standard_normal((32, 6)), rng.standard_normal((32, 2))
-    mean = agent.actor.forward(obs)[0]
+    mean = agent.mean(obs)[0]
+    assert np.all(np.abs(mean) < 1) or not tanh_mean
     z = (act - mean) / np.exp(agent.log_std)
     logp = -0.5 * np.sum(z ** 2, 1) - agent.log_std.sum() - ppo.LOG_2PI
     old_logp = logp + rng.uniform(-0.5, 0.5, 32)      # ratios in [0.6, 1.65]: some clipped
@@ -386,6 +388,134 @@ def test_float32_networks_give_the_float64_gradient_and_save_their_type(tmp_path
     loaded = ppo.PPO.load(tmp_path / "fast.npz")
     assert loaded.actor.params.dtype == np.float32
     assert np.array_equal(loaded.act(obs), fast.act(obs))
+
+
+def _rollout(agent, n=256, seed=0):
+    """A fake rollout for agent.update: observations, actions sampled from the agent's policy,
+    their log-probabilities, advantages and returns."""
+    rng = np.random.default_rng(seed)
+    obs = rng.standard_normal((n, agent.obs_dim))
+    eps = rng.standard_normal((n, agent.act_dim))
+    act = agent.mean(obs)[0] + np.exp(agent.log_std) * eps
+    logp = (-0.5 * np.sum(eps ** 2, 1) - agent.log_std.sum()
+            - 0.5 * agent.act_dim * ppo.LOG_2PI)
+    return obs, act, logp, rng.standard_normal(n), rng.standard_normal(n)
+
+
+def test_kl_stop_ends_the_policy_steps_of_an_update_that_moves_too_far():
+    # At lr 0.05 the first full-batch steps move the policy far: the stop ends the policy's
+    # steps there, while the critic takes all of its own.
+    kw = dict(hidden=(16, 16), minibatch_size=256, epochs=20, lr_actor=0.05, seed=0)
+    free, stopped = ppo.PPO(4, 2, **kw), ppo.PPO(4, 2, target_kl=0.01, **kw)
+    out_free = free.update(*_rollout(free))
+    out_stopped = stopped.update(*_rollout(stopped))
+    assert out_free["policy_steps"] == 20 and out_free["approx_kl"] > 0.015
+    assert 1 <= out_stopped["policy_steps"] < 20
+    assert stopped.actor_opt.t == out_stopped["policy_steps"] and stopped.critic_opt.t == 20
+    # the stop comes at the first step whose KL, measured before it, passes 1.5 target_kl
+    agent = ppo.PPO(4, 2, **kw)
+    data, kls = _rollout(agent), []
+    for _ in range(out_stopped["policy_steps"] + 1):
+        a = (data[3] - data[3].mean()) / (data[3].std() + 1e-8)
+        kls.append(agent.loss_and_grad(data[0], data[1], data[2], a, data[4])[1]["approx_kl"])
+        agent.actor_opt.step([agent.actor.grad, agent.log_std_grad])
+        agent.critic_opt.step([agent.critic.grad])
+    assert max(kls[:-1]) <= 0.015 < kls[-1]
+
+
+def test_approx_kl_stays_finite_when_the_ratio_underflows_in_float32():
+    agent = ppo.PPO(4, 2, hidden=(8, 8), dtype="float32")
+    obs, act, logp, adv, ret = _rollout(agent, n=64)
+    far = (logp + 200.0).astype(np.float32)     # exp(logp - far) = exp(-200) is 0 in float32
+    _, stats = agent.loss_and_grad(obs, act, far, adv, ret)
+    assert np.isclose(stats["approx_kl"], 200.0, rtol=1e-4)
+
+
+def test_annealing_switched_off_keeps_the_learning_rates():
+    def final_lrs(anneal):
+        agent = ppo.PPO(4, 2, rollout_steps=64, epochs=1, anneal_lr=anneal)
+        agent.learn(ppo.PointMass(0), total_steps=256, log_every=0)
+        return agent.actor_opt.lr, agent.critic_opt.lr
+    assert final_lrs(False) == (3e-4, 3e-4)
+    assert np.allclose(final_lrs(True), (3e-4 / 4, 3e-4 / 4))   # the 4th of 4 updates
+
+
+def test_a_fixed_std_stays_fixed_and_follows_its_schedule():
+    fixed = ppo.PPO(4, 2, rollout_steps=64, fixed_std=0.3, ent_coef=0.01)
+    history = fixed.learn(ppo.PointMass(0), total_steps=320, log_every=0)
+    assert np.allclose([h["std"] for h in history], 0.3) and np.allclose(fixed.log_std,
+                                                                          np.log(0.3))
+    assert all(h["policy_steps"] == 10 * 1 for h in history)   # 10 epochs of one minibatch
+    # PPO-PyTorch's schedule: 0.05 less every 128 steps, down to 0.2 (rounded to 4 digits)
+    decayed = ppo.PPO(4, 2, rollout_steps=64, fixed_std=0.3, std_decay=(0.05, 128, 0.2))
+    history = decayed.learn(ppo.PointMass(0), total_steps=512, log_every=0)
+    assert np.allclose([h["std"] for h in history], [0.3, 0.3, 0.25, 0.25, 0.2, 0.2, 0.2, 0.2])
+    with pytest.raises(ValueError, match="std_decay"):
+        ppo.PPO(4, 2, std_decay=(0.05, 128, 0.2))
+    with pytest.raises(ValueError, match="returns"):
+        ppo.PPO(4, 2, returns="td")
+
+
+def test_rewards_to_go_and_normalised_monte_carlo_returns_by_hand():
+    rng = np.random.default_rng(4)
+    T, n, gamma = 6, 2, 0.9
+    rew, val = rng.standard_normal((T, n)), rng.standard_normal((T, n))
+    end = np.zeros((T, n))
+    end[2, 0] = 1.0                                  # env 0's episode ends at step 2
+    boot = rng.standard_normal(n)                    # V after the rollout's last step
+    next_val = np.vstack([val[1:], boot[None]])
+    next_val[2, 0] = 0.0                             # terminated there
+    spin = ppo.PPO(4, 2, gamma=gamma, gae_lambda=0.8, returns="rewards_to_go")
+    adv, ret = spin.targets(rew, val, next_val, end)
+    assert np.allclose(adv, ppo.compute_gae(rew, val, next_val, end, gamma, 0.8)[0])
+    by_hand = np.zeros((T, n))
+    for j in range(n):
+        total = boot[j]
+        for t in range(T - 1, -1, -1):
+            total = rew[t, j] + gamma * (0.0 if end[t, j] else total)
+            by_hand[t, j] = total
+    assert np.allclose(ret, by_hand)
+    mc = ppo.PPO(4, 2, gamma=gamma, returns="normalized_mc")
+    adv, ret = mc.targets(rew, val, next_val, end)
+    plain = by_hand.copy()
+    plain[3:, 0] -= gamma ** np.arange(3, 0, -1) * boot[0]     # no bootstrap at the end
+    plain[:, 1] -= gamma ** np.arange(T, 0, -1) * boot[1]
+    assert np.allclose(ret, (plain - plain.mean()) / plain.std(ddof=1), atol=1e-6)
+    assert np.allclose(adv, ret - val)
+
+
+# ours' PPO settings on short runs, as the code before the references' options gave them
+# (pinned numeric paths): updates, the sums of the actor's, the critic's and the log std's
+# parameters, and the sum of the mean returns.
+OURS_TRAINING = {
+    "short": [3, 5.205167476580518, -10.367035966364476, -3.2245610172642873,
+              -24.057071170445177],
+    "long": [4, 6.445792950551295, -8.44595365797869, -3.97687895048375, -12.697295604550526],
+    "track": [3, 6.889848444557315, -8.248776166650968, -6.0118825269982334,
+              -23.899919340049628],
+    "k1": [3, 6.7741083925732815, -9.112248600810538, -0.9834129273214657, 0]}
+OURS_SCRIPT = """
+import json, darc
+cesn, out = darc.fit_task_cesn("reach", n_reservoir=60), {}
+for name, task, episodes in (("short", "reach", 400), ("long", "obstacle", 60),
+                             ("track", "reach", 400), ("k1", "reach", 20)):
+    agent, history = darc.train(task, darc.target_sets(task)["test"][:8], episodes,
+                                cesn=None if name == "k1" else cesn, k=1 if name == "k1" else None,
+                                num_envs=16, log_every=0,
+                                **{**darc.PPO_CONFIGS[name], "rollout_steps": 256})
+    out[name] = [len(history), float(agent.actor.params.sum()), float(agent.critic.params.sum()),
+                 float(agent.log_std.sum()),
+                 sum(h["mean_return"] for h in history if h["mean_return"] == h["mean_return"])]
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.skipif(not darc.pins_apply(), reason="the pinned paths need an x86-64 CPU with AVX2")
+def test_ours_ppo_settings_train_bit_for_bit_as_before():
+    run = subprocess.run([sys.executable, "-c", OURS_SCRIPT], cwd=HERE, capture_output=True,
+                         text=True, timeout=120, env={**os.environ, **darc.NUMERIC_PINS})
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert json.loads(run.stdout) == OURS_TRAINING
 
 
 def test_adam_minimises_a_quadratic_and_clipping_bounds_the_norm():
@@ -857,6 +987,46 @@ def test_worker_pool_gives_each_worker_its_share_of_the_cores():
         os.environ.update({k: v for k, v in saved.items() if v is not None})
 
 
+def test_numeric_pins_reach_the_workers(monkeypatch):
+    for name, value in darc.NUMERIC_PINS.items():
+        monkeypatch.setenv(name, value)
+    with darc.worker_pool(2) as pool:
+        seen = pool.apply(darc.numeric_environment)
+    assert seen["pinned"] and seen["env"]["OPENBLAS_CORETYPE"] == "Haswell"
+    assert seen["blas_core"] in (None, "Haswell")      # None: NumPy's BLAS is not OpenBLAS
+    assert not {"X86_V4", "AVX512_ICL", "AVX512_SPR"} & set(seen["simd"])
+    for name in darc.NUMERIC_PINS:
+        monkeypatch.delenv(name)
+    with darc.worker_pool(2) as pool:
+        assert not pool.apply(darc.numeric_environment)["pinned"]
+
+
+def _summary_without_timings(entry):
+    timings = ("seconds", "train_seconds")
+    if isinstance(entry, dict):
+        return {k: _summary_without_timings(v) for k, v in entry.items() if k not in timings}
+    return entry
+
+
+def test_pinned_runs_repeat_exactly_and_unpinned_runs_say_so(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k not in darc.NUMERIC_PINS}
+
+    def reach(name, *extra):
+        out = tmp_path / name
+        run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", "--models",
+                              "cesn,darc", "--out", str(out), *extra], cwd=HERE, env=env,
+                             capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr[-2000:]
+        assert run.stdout.startswith("numeric environment: {")     # the log's first line
+        return json.loads((out / "summary.json").read_text())["reach"]
+    first, second, unpinned = reach("a"), reach("b"), reach("c", "--unpinned")
+    assert _summary_without_timings(first) == _summary_without_timings(second)
+    for entry, pinned in ((first, darc.pins_apply()), (unpinned, False)):
+        assert entry["environment"]["pinned"] == pinned
+        assert all(w["pinned"] == pinned for w in entry["environment"]["workers"])
+    assert first["environment"]["numpy"] == np.__version__
+
+
 def test_darc_all_quick_runs_end_to_end(tmp_path):
     # The README's main command at its smoke-test budget, in a fresh process.
     out = tmp_path / "results"
@@ -878,6 +1048,13 @@ def test_darc_all_quick_runs_end_to_end(tmp_path):
     assert summary["reach"]["darc"]["heldout_n"] == 64
     assert summary["obstacle"]["search"]["rollouts_per_target"] == 8
     assert "tracking_error_sem" in summary["circle"]["darc"]
+    for task, models in summary.items():   # every PPO update's std, KL and policy steps
+        for model in ("darc", "ppo"):
+            (history,) = models[model]["history"]
+            assert set(history) == set(darc.HISTORY) and len(set(map(len, history.values()))) == 1
+            assert np.all(np.diff(history["episodes"]) >= 0)
+            assert all(s > 0 for s in history["std"])
+        assert models["environment"]["pinned"] == darc.pins_apply()
     assert len(list(out.glob("*.png"))) == 12 and len(list(out.glob("*.gif"))) == 3
     for task in summary:   # every trained model is kept, and loads without training
         trained = darc.load_trained(task, str(out))

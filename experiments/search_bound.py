@@ -59,6 +59,7 @@ if __name__ == "__main__":
     parser.add_argument("--strength", nargs="+", default=["4,16,10"],
                         help="PHASES,POPULATION,ITERATIONS (default 4,16,10, the run's)")
     args = parser.parse_args()
+    darc.pin_numeric_paths()
     seeds = args.seeds or darc.PROTOCOLS[args.protocol][args.task]["seeds"]
     strengths = [tuple(int(v) for v in s.split(",")) for s in args.strength]
     jobs = [(args.protocol, args.task, seed, part, *st) for st in strengths

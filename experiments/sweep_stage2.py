@@ -56,14 +56,22 @@ CONFIGS = {
         action="context", delta=None, time_left=False, focus=0.0)),
     "darc_offset_uniform": dict(protocol="ours", model="darc", env=dict(
         action="offset", delta=None, time_left=False, focus=0.0)),
-    # The paper's PPO, read two ways ("a batch of 2000 transitions ... used to update ... over
-    # 100 epochs"): 100 full-batch steps (the protocol's) or 100 passes of minibatches of 64;
-    # and 64 units a layer instead of 32. At 15,000 episodes, against the protocol's model.
-    "paper_darc_15k": dict(protocol="paper", model="darc", episodes=15_000),
+    # The paper's PPO read two ways ("a batch of 2000 transitions ... used to update ... over
+    # 100 epochs"), completed by CleanRL (the committed mix until the references below were
+    # measured): 100 full-batch steps (the protocol's then) or 100 passes of minibatches of 64.
+    # At 15,000 episodes.
+    "paper_darc_15k": dict(protocol="paper", model="darc", episodes=15_000,
+                           ppo_config="paper_cleanrl"),
     "paper_darc_15k_mb64": dict(protocol="paper", model="darc", episodes=15_000,
-                                ppo=dict(minibatch_size=64)),
-    "paper_darc_15k_h64": dict(protocol="paper", model="darc", episodes=15_000,
-                               ppo=dict(hidden=(64, 64))),
+                                ppo_config="paper_cleanrl", ppo=dict(minibatch_size=64)),
+    "paper_ppo_15k": dict(protocol="paper", model="ppo", episodes=15_000,
+                          ppo_config="paper_cleanrl"),
+    # The paper's PPO completed by each of its two likely references (darc.PPO_CONFIGS), at
+    # 64 x 64 (the references') and 32 x 32, DARC and the torque baseline, at 15,000 episodes.
+    **{f"paper_{model}_15k_{ref}{tag}": dict(protocol="paper", model=model, episodes=15_000,
+                                              ppo_config=ref, ppo=width)
+       for model in ("darc", "ppo") for ref in ("spinning_up", "ppo_pytorch")
+       for tag, width in (("", {}), ("_h32", dict(hidden=(32, 32))))},
 }
 
 
@@ -74,10 +82,13 @@ def job(task, name, seed):
     episodes = c.get("episodes") or c.get("scale", 1) * darc.model_settings(
         c["protocol"], task, c["model"])["episodes"]
     run = darc.run_model(task, c["model"], seed, c["protocol"], cesn, darc.target_sets(task),
-                         episodes=episodes, env_kw=c.get("env"), ppo_kw=c.get("ppo"))
+                         episodes=episodes, env_kw=c.get("env"), ppo_kw=c.get("ppo"),
+                         ppo_config=c.get("ppo_config"))
     s = darc.summarize(task, [run])[c["model"]]
     out = {"task": task, "config": name, "seed": seed, "episodes": run["episodes"],
-           "seconds": round(run["seconds"], 1), "test_collision_steps": s["collision_steps"]}
+           "seconds": round(run["seconds"], 1), "test_collision_steps": s["collision_steps"],
+           "final_std": run["history"]["std"][-1],
+           "max_approx_kl": max(run["history"]["approx_kl"]), "curve": run["curve"]}
     if task == "circle":   # the mean radial error, and that of the approach and after it
         e = darc.tracking_errors(run["test"]["paths"])[0]
         return {**out, "test": s["tracking_error_mean"], "heldout": None,
@@ -117,6 +128,7 @@ if __name__ == "__main__":
     parser.add_argument("configs", nargs="+", choices=tuple(CONFIGS))
     parser.add_argument("--seeds", type=int, default=4)
     args = parser.parse_args()
+    darc.pin_numeric_paths()
     with darc.worker_pool(2) as pool:
         jobs = [(args.task, name, s) for name in args.configs for s in range(args.seeds)]
         for out in pool.imap_unordered(run_job, jobs):      # logged as each run ends
