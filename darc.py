@@ -534,12 +534,13 @@ PPO_CONFIGS = {
                         lr_critic=1e-4, anneal_lr=False, max_grad_norm=None, adam_eps=1e-8,
                         init_log_std=-0.5, normalize_obs=False, scale_rewards=False,
                         dtype="float32", target_kl=0.01, returns="rewards_to_go"),
-    # PPO-PyTorch's (nikhilbarhate99/PPO-PyTorch) for the rest: 64 x 64 tanh, a tanh on the
+    # PPO-PyTorch's (nikhilbarhate99/PPO-PyTorch) for the rest, the paper protocol's: tanh
+    # layers (of 32 units, not its 64, which would take the protocol past 3 hours), a tanh on the
     # mean, a fixed std of 0.6 lowered by 0.05 every 250,000 steps down to 0.1, gamma 0.99,
     # Monte Carlo returns standardised over the rollout with advantage = return - V, loss
     # -min(...) + 0.5 MSE - 0.01 entropy (vf_coef 1), PyTorch's Adam epsilon and float32; no
     # annealing, gradient clipping, or observation or reward normalisation.
-    "ppo_pytorch": dict(hidden=(64, 64), rollout_steps=2000, epochs=100, minibatch_size=2000,
+    "ppo_pytorch": dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size=2000,
                         gamma=0.99, clip=0.2, ent_coef=0.01, vf_coef=1.0, lr_actor=1e-3,
                         lr_critic=1e-4, anneal_lr=False, max_grad_norm=None, adam_eps=1e-8,
                         normalize_obs=False, scale_rewards=False, dtype="float32",
@@ -565,7 +566,7 @@ PPO_CONFIGS = {
 # per task: training seeds (each with its own CESN), the CESN's inputs and augmentation, the
 # search bound's phases (None: no search), and per trained model its episodes, TaskEnv
 # options (env), PPO settings (ppo, ppo_kw) and decision period (k: the task's unless given).
-PAPER_PPO = "spinning_up"    # the paper's PPO as its reference runs it
+PAPER_PPO = "ppo_pytorch"    # the paper's PPO as its reference runs it (the record)
 PROTOCOLS = {
     "paper": {
         "num_envs": 50,    # 50 envs x 40 decisions: the paper's 2,000 transitions per update
@@ -1033,11 +1034,13 @@ def save_figures(task, runs, summary, sets, out):
 BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 # PPO turns last-bit differences into other policies, and both OpenBLAS (its GEMM kernels) and
 # NumPy (its exp and tanh loops) choose their code by CPU: a machine with AVX-512 trained to
-# other numbers than one without. These settings choose the AVX2 paths on every x86-64 CPU that
-# has AVX2. OpenBLAS and NumPy read them when they load, so the command re-executes itself with
-# them (pin_numeric_paths) and its spawned workers inherit them.
+# other numbers than one without. A GEMM's last digits also depend on how many threads share it.
+# These settings choose the AVX2 paths and one BLAS thread per process on every x86-64 CPU with
+# AVX2 (the processes run side by side instead). OpenBLAS and NumPy read them when they load, so
+# the command re-executes itself with them (pin_numeric_paths); spawned workers inherit them.
 NUMERIC_PINS = {"OPENBLAS_CORETYPE": "Haswell",
-                "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR"}
+                "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",
+                **{name: "1" for name in BLAS_THREADS}}
 
 
 def _cpu_features():

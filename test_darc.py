@@ -72,9 +72,10 @@ def _energy_and_momentum(env):
     return ke, lz
 
 
-def test_energy_and_momentum_conserved_without_damping_or_torque():
-    env = r2d.Reacher2D(damping=0.0)
-    env.reset(options={"q": (0.3, 1.2), "qdot": (2.0, -3.0)})
+@pytest.mark.parametrize("joints, qdot", [("light", (2.0, -3.0)), ("reacher", (2.0, -1.0))])
+def test_energy_and_momentum_conserved_without_damping_or_torque(joints, qdot):
+    env = r2d.Reacher2D(damping=0.0, joints=joints)
+    env.reset(options={"q": (0.3, 1.2), "qdot": qdot})    # joint 2 stays off its limit
     ke0, l0 = _energy_and_momentum(env)
     for _ in range(100):
         env.step(np.zeros(2))
@@ -98,6 +99,48 @@ def test_joint_constraints_hold_and_long_runs_stay_finite():
     assert np.linalg.norm(env.fingertip - r2d.forward_kinematics(env.q)) < 0.001
 
 
+def rotor(q0, qdot0, actions, dt=r2d.DT):
+    """Reacher's joints as ideal damped rotors, qdd = gear a - damping qdot per unit armature,
+    in closed form over each control step (the action held): the joint angles after each."""
+    gear, damping = r2d.REACHER["gear"], r2d.REACHER["damping"]
+    q, qdot, out = np.array(q0, float), np.array(qdot0, float), []
+    for a in np.clip(actions, -1, 1):
+        v, decay = gear * a / damping, np.exp(-damping * dt)     # v: the terminal speed
+        q = q + v * dt + (qdot - v) * (1 - decay) / damping
+        qdot = v + (qdot - v) * decay
+        out.append(q)
+    return np.array(out)
+
+
+def test_reacher_joints_are_damped_rotors():
+    rng, worst = np.random.default_rng(0), 0.0
+    for _ in range(10):
+        actions = rng.uniform(-0.2, 0.2, (50, 2))
+        env = r2d.Reacher2D(joints="reacher")
+        env.reset(seed=0)
+        q = np.array([env.step(a)[0][4:6] for a in actions])
+        assert np.abs(q[:, 1]).max() < r2d.REACHER["joint2_range"]   # off the limit
+        worst = max(worst, np.abs(q - rotor(r2d.HOME_Q, (0, 0), actions)).max())
+    assert worst < 1e-2, worst
+    # Reacher's figures from the home pose, a = (0.1, 0) held 25 steps: q1 turns 2.13 rad and
+    # is still speeding up at 7.9 rad/s.
+    env = r2d.Reacher2D(joints="reacher")
+    env.reset(seed=0)
+    for _ in range(25):
+        env.step((0.1, 0.0))
+    assert abs(env.q[0] - r2d.HOME_Q[0] - 2.13) < 0.02 and abs(env.qdot[0] - 7.9) < 0.05
+
+
+def test_reacher_joint2_stops_at_its_limit_under_full_torque():
+    limit = r2d.REACHER["joint2_range"]
+    for sign in (1.0, -1.0):
+        env = r2d.Reacher2D(joints="reacher")
+        env.reset(options={"q": (0.0, 0.0)})
+        q2 = [env.step((0.0, sign))[0][5] for _ in range(100)]
+        assert np.max(np.abs(q2)) < limit + 0.05 and abs(q2[-1] - sign * limit) < 0.01
+        assert np.linalg.norm(env.fingertip - r2d.forward_kinematics(env.q)) < 0.001
+
+
 def test_positive_torque_turns_joints_counter_clockwise():
     for joint in (0, 1):
         env = r2d.Reacher2D()
@@ -110,17 +153,21 @@ def test_positive_torque_turns_joints_counter_clockwise():
         assert env.q[joint] > q0[joint] + 0.01
 
 
-def test_pd_controller_reaches_random_targets():
+@pytest.mark.parametrize("joints", ["light", "reacher"])
+def test_pd_controller_reaches_random_targets(joints):
     targets = r2d.random_targets(200, np.random.default_rng(1), 0.02, 0.20)
-    demos = r2d.collect_demonstrations(targets, 50)
+    demos = r2d.collect_demonstrations(targets, 50, joints=joints)
     err = np.linalg.norm(np.array([d["trajectory"][-1, :2] for d in demos]) - targets, axis=1)
     assert np.mean(err < 0.01) >= 0.99
+    if joints == "reacher":    # the gains chosen for Reacher's joints never saturate
+        assert np.abs(np.concatenate([d["trajectory"][:, 2:] for d in demos])).max() < 1.0
     d = demos[0]
     assert d["context"].shape == (50, 2) and d["trajectory"].shape == (50, 4)
     assert d["feedback"].shape == (50, 4)
 
 
-def test_pd_demonstrations_go_around_the_obstacle():
+@pytest.mark.parametrize("joints", ["light", "reacher"])
+def test_pd_demonstrations_go_around_the_obstacle(joints):
     rng = np.random.default_rng(2)
     targets = r2d.random_targets(600, rng, 0.03, 0.20)
     targets = targets[targets[:, 1] > -0.05]
@@ -131,7 +178,7 @@ def test_pd_demonstrations_go_around_the_obstacle():
     blocked = [len(r2d.plan_path(r2d.HOME_Q, g, OBSTACLE)) > 1
                for g in r2d.inverse_kinematics(targets)]
     assert np.mean(blocked) > 0.2      # the obstacle really is in the way of many reaches
-    demos = r2d.collect_demonstrations(targets, 100, obstacle=OBSTACLE)
+    demos = r2d.collect_demonstrations(targets, 100, obstacle=OBSTACLE, joints=joints)
     err = np.linalg.norm(np.array([d["trajectory"][-1, :2] for d in demos]) - targets, axis=1)
     assert np.mean(err < 0.01) >= 0.99
     assert sum(int(d["collisions"].sum()) for d in demos) == 0
@@ -192,20 +239,26 @@ def test_out_of_range_actions_are_clipped():
     assert np.array_equal(final([5.0, -7.0]), final([1.0, -1.0]))
 
 
-def test_vector_env_matches_single_arms_step_for_step():
+@pytest.mark.parametrize("joints", ["light", "reacher"])
+def test_vector_env_matches_single_arms_step_for_step(joints):
     # 8 arms in one space beside 8 one-arm envs, from random states, random torques, obstacle.
     rng = np.random.default_rng(6)
     q, qdot = rng.uniform(-np.pi, np.pi, (8, 2)), rng.uniform(-3, 3, (8, 2))
-    vec = r2d.Reacher2DVec(8, obstacle=OBSTACLE)
+    if joints == "reacher":
+        q[:, 1], qdot = np.clip(q[:, 1], -2.0, 2.0), 0.3 * qdot
+    vec = r2d.Reacher2DVec(8, obstacle=OBSTACLE, joints=joints)
     obs, info = vec.reset(options={"q": q, "qdot": qdot, "target": np.zeros((8, 2))})
     assert obs.shape == (8, r2d.OBS_DIM) and vec.single_observation_space.shape == (r2d.OBS_DIM,)
     assert vec.single_action_space.shape == (r2d.ACT_DIM,) and vec.num_envs == 8
-    arms = [r2d.Reacher2D(obstacle=OBSTACLE) for _ in range(8)]
+    arms = [r2d.Reacher2D(obstacle=OBSTACLE, joints=joints) for _ in range(8)]
     for arm, qi, qdi in zip(arms, q, qdot):
         arm.reset(options={"q": qi, "qdot": qdi, "target": (0.0, 0.0)})
-    hits = 0
+    hits, scale = 0, 0.05 if joints == "reacher" else 1.0    # Reacher's arm spins fast
     for _ in range(500):
-        a = rng.uniform(-1.2, 1.2, (8, 2))
+        a = scale * rng.uniform(-1.2, 1.2, (8, 2))
+        if joints == "reacher":   # keep joint 2 off its limit, whose hard stop amplifies the
+            a[:, 1] -= 0.01 * vec.q[:, 1]     # rounding of positions kept 0.5 m apart
+            a[:, 0] -= 0.005 * vec.qdot[:, 0]
         obs, reward, term, trunc, info = vec.step(a)
         flags = [arm.step(ai)[4]["collision"] for arm, ai in zip(arms, a)]
         tips = np.array([arm.fingertip for arm in arms])
@@ -240,13 +293,17 @@ def test_reset_with_a_seed_replays_a_fresh_env_bit_for_bit():
     assert np.array_equal(first[20:, 12:24], after)
 
 
-def test_few_arms_body_by_body_give_the_batched_numbers_bit_for_bit(monkeypatch):
+@pytest.mark.parametrize("joints", ["light", "reacher"])
+def test_few_arms_body_by_body_give_the_batched_numbers_bit_for_bit(monkeypatch, joints):
     rng = np.random.default_rng(4)
     q, actions = rng.uniform(-np.pi, np.pi, (3, 2)), rng.uniform(-1.2, 1.2, (200, 3, 2))
+    q[:, 1] = np.clip(q[:, 1], -2.9, 2.9)
+    if joints == "reacher":      # Reacher's arm at full torque spins fast: gentler torques
+        actions *= 0.05
     runs = []
     for few in (r2d.FEW_ARMS, 0):           # 3 arms body by body, then through pymunk.batch
         monkeypatch.setattr(r2d, "FEW_ARMS", few)
-        vec = r2d.Reacher2DVec(3, obstacle=OBSTACLE)
+        vec = r2d.Reacher2DVec(3, obstacle=OBSTACLE, joints=joints)
         vec.reset(options={"q": q, "target": (0.1, 0.1)})
         runs.append([np.hstack([o.ravel(), i["collision"]]) for o, _, _, _, i in
                      (vec.step(a) for a in actions)])
@@ -488,11 +545,11 @@ def test_rewards_to_go_and_normalised_monte_carlo_returns_by_hand():
 # (pinned numeric paths): updates, the sums of the actor's, the critic's and the log std's
 # parameters, and the sum of the mean returns.
 OURS_TRAINING = {
-    "short": [3, 5.205167476580518, -10.367035966364476, -3.2245610172642873,
-              -24.057071170445177],
-    "long": [4, 6.445792950551295, -8.44595365797869, -3.97687895048375, -12.697295604550526],
-    "track": [3, 6.889848444557315, -8.248776166650968, -6.0118825269982334,
-              -23.899919340049628],
+    "short": [3, 5.205167462894685, -10.367035965106211, -3.2245610171573453,
+              -24.057071173661544],
+    "long": [4, 6.445792950551423, -8.445953657978887, -3.9768789504837674, -12.697295604551147],
+    "track": [3, 6.889848444555069, -8.248776166651016, -6.011882526998249,
+              -23.899919340052644],
     "k1": [3, 6.7741083925732815, -9.112248600810538, -0.9834129273214657, 0]}
 OURS_SCRIPT = """
 import json, darc

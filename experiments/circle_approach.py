@@ -41,7 +41,7 @@ if __name__ == "__main__":
           "| CESN alone circle: mean, first 30, after (mm) | search over the approach (mm) |")
     print("| --- | --- | --- | --- | --- | --- |")
     for speed in map(float, sys.argv[1:] or (3, 4.5, 6)):
-        r2d.REF_SPEED_OBSTACLE = speed    # read by collect_demonstrations at each call
+        r2d.REF_SPEED_OBSTACLE[r2d.JOINT_MODEL] = speed   # read by collect_demonstrations
         pd = {n: darc.evaluate_pd("obstacle", sets[n]) for n in ("train", "test")}
         pd_cells = [f"{np.sum(p['final_distance'] < 0.01)}/{len(p['final_distance'])}, "
                     f"{p['collision_steps'].sum()}" for p in pd.values()]

@@ -71,7 +71,7 @@ CONFIGS = {
     **{f"paper_{model}_15k_{ref}{tag}": dict(protocol="paper", model=model, episodes=15_000,
                                               ppo_config=ref, ppo=width)
        for model in ("darc", "ppo") for ref in ("spinning_up", "ppo_pytorch")
-       for tag, width in (("", {}), ("_h32", dict(hidden=(32, 32))))},
+       for tag, width in (("_h64", dict(hidden=(64, 64))), ("_h32", dict(hidden=(32, 32))))},
 }
 
 
@@ -101,8 +101,16 @@ def run_job(args):     # imap_unordered passes one argument
     return job(*args)
 
 
+def final_std(rows):
+    """' 0.55, 0.55 |': the runs' final policy std, or '' for runs that did not log it."""
+    if "final_std" not in rows[0]:
+        return ""
+    return " " + ", ".join(f"{r['final_std']:.3g}" for r in rows) + " |"
+
+
 def table(task, rows, names):
-    """One markdown row per config: seeds, episodes, test and held-out, collision steps, s/run."""
+    """One markdown row per config: seeds, episodes, test and held-out, collision steps, s/run,
+    and, where logged, the policies' final std (each seed's)."""
     out = []
     for name in names:
         mine = [r for r in rows if r["config"] == name and r["task"] == task]
@@ -117,7 +125,7 @@ def table(task, rows, names):
                      f"{sum(r['heldout'] for r in mine)}/{64 * len(mine)}")
         out.append(f"| {task} | {name} | {len(mine)} | {mine[0]['episodes']} | {score} | "
                    f"{sum(r['test_collision_steps'] for r in mine)} | "
-                   f"{np.mean([r['seconds'] for r in mine]):.0f} |")
+                   f"{np.mean([r['seconds'] for r in mine]):.0f} |" + final_std(mine))
     return "\n".join(out)
 
 

@@ -1,0 +1,53 @@
+"""The PD controller's demonstrations on an arm's joints, for a few gains: every task's training
+and test targets (darc.target_sets), reached from the home pose in the task's steps.
+
+    python experiments/pd_gains.py JOINTS [KP,KD ...] [--speed RAD_S]
+    (JOINTS: reacher2d.JOINTS' names; --speed: the set-point's speed with the obstacle)
+
+Per gains and target set: targets within 1 cm at the end, the steps to get there for good
+(median, max), collision steps, the largest |action|, the share of actions at the bound, and
+chatter: the share of steps whose action change reverses the last one's by more than 0.01."""
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+import darc  # noqa: E402  (the project's root, one folder up)
+import reacher2d as r2d  # noqa: E402
+
+
+def report(demos, targets):
+    tips = np.stack([d["trajectory"][:, :2] for d in demos])             # (n, T, 2)
+    u = np.stack([d["trajectory"][:, 2:] for d in demos])
+    miss = np.linalg.norm(tips - targets[:, None], axis=2) >= darc.SUCCESS_RADIUS
+    # the first step from which the tip stays within 1 cm (T + 1: never)
+    settle = np.where(miss[:, ::-1].any(1), miss.shape[1] - np.argmax(miss[:, ::-1], 1), 0) + 1
+    du = np.diff(u, axis=1)
+    chatter = np.mean((du[:, 1:] * du[:, :-1] < 0) & (np.abs(du[:, 1:]) > 0.01))
+    return (f"{np.sum(~miss[:, -1])}/{len(targets)} within 1 cm, settled by step "
+            f"{np.median(settle):.0f} (max {settle.max()}), "
+            f"{sum(int(d['collisions'].sum()) for d in demos)} collision steps, max |a| "
+            f"{np.abs(u).max():.2f}, at the bound {np.mean(np.abs(u) >= 1):.1%}, "
+            f"chatter {chatter:.1%}")
+
+
+if __name__ == "__main__":
+    args = sys.argv[1:]
+    if "--speed" in args:
+        i = args.index("--speed")
+        speed = float(args[i + 1])
+        del args[i:i + 2]
+    joints, gains = args[0], [tuple(map(float, g.split(","))) for g in args[1:]]
+    if "speed" in locals():
+        r2d.REF_SPEED_OBSTACLE[joints] = speed
+    r2d.JOINT_MODEL = joints
+    for kp, kd in gains or [r2d.PD_GAINS[joints]]:
+        r2d.PD_GAINS[joints] = (kp, kd)
+        print(f"## {joints}, KP {kp}, KD {kd}, obstacle set-point "
+              f"{r2d.REF_SPEED_OBSTACLE[joints]} rad/s")
+        for task in ("reach", "obstacle"):
+            sets, spec = darc.target_sets(task), darc.TASKS[task]
+            for name in ("train", "test", "heldout"):
+                demos = r2d.collect_demonstrations(sets[name], spec["steps"], spec["obstacle"])
+                print(f"  {task:8s} {name:7s} {report(demos, sets[name])}")
