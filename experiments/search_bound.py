@@ -4,7 +4,7 @@ test and held-out sets that darc.search_contexts brings within 1 cm with no coll
 Appends one JSON line per seed, set and strength to LOG and prints the table of LOG.
 
     python experiments/search_bound.py PROTOCOL TASK LOG [--seeds N]
-        [--strength PHASES,POPULATION,ITERATIONS ...]"""
+        [--strength PHASES,POPULATION,ITERATIONS ...] [--joints J]"""
 import argparse
 import json
 import os
@@ -15,16 +15,18 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 import darc  # noqa: E402  (the project's root, one folder up)
+import reacher2d as r2d  # noqa: E402
 
 
-def job(protocol, task, seed, part, phases, population, iterations):
+def job(protocol, task, seed, part, phases, population, iterations, joints):
+    r2d.JOINT_MODEL = joints
     t0 = time.perf_counter()
     cesn = darc.protocol_cesn(protocol, task, seed)
     found = darc.search_contexts(task, darc.target_sets(task)[part], cesn, phases=phases,
                                  population=population, iterations=iterations, seed=seed)
     ok = (found["final_distance"] < darc.SUCCESS_RADIUS) & (found["collision_steps"] == 0)
     return {"protocol": protocol, "task": task, "seed": seed, "n_reservoir": cesn.n_reservoir,
-            "set": part, "phases": phases,
+            "set": part, "phases": phases, "joints": joints,
             "population": population, "iterations": iterations, "success": int(ok.sum()),
             "n": len(ok), "seconds": round(time.perf_counter() - t0, 1)}
 
@@ -36,16 +38,18 @@ def run_job(args):     # imap_unordered passes one argument
 def table(rows):
     """One markdown row per protocol, task, CESN size and strength: test and held-out, summed
     over seeds."""
-    fields = ("protocol", "task", "n_reservoir", "phases", "population", "iterations")
-    out = ["| protocol | task | CESN units | search | seeds | test | held-out | s per set |",
-           "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    fields = ("protocol", "task", "n_reservoir", "phases", "population", "iterations", "joints")
+    out = ["| protocol | task | CESN units | search | joints | seeds | test | held-out "
+           "| s per set |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    rows = [{"joints": "light", **r} for r in rows]    # rows from before the joint models
     for key in sorted({tuple(r[f] for f in fields) for r in rows}):
         mine = [r for r in rows if tuple(r[f] for f in fields) == key]
         score = {part: [r for r in mine if r["set"] == part] for part in ("test", "heldout")}
         cells = [f"{sum(r['success'] for r in v)}/{sum(r['n'] for r in v)}"
                  for v in score.values()]
         out.append(f"| {key[0]} | {key[1]} | {key[2]} | {key[3]} phases, {key[4]} x {key[5]} | "
-                   f"{len(score['test'])} | {cells[0]} | {cells[1]} | "
+                   f"{key[6]} | {len(score['test'])} | {cells[0]} | {cells[1]} | "
                    f"{np.mean([r['seconds'] for r in mine]):.0f} |")
     return "\n".join(out)
 
@@ -58,11 +62,13 @@ if __name__ == "__main__":
     parser.add_argument("--seeds", type=int, default=None, help="default: the protocol's")
     parser.add_argument("--strength", nargs="+", default=["4,16,10"],
                         help="PHASES,POPULATION,ITERATIONS (default 4,16,10, the run's)")
+    parser.add_argument("--joints", default=r2d.JOINT_MODEL, choices=tuple(r2d.JOINTS),
+                        help="reacher2d's joint model")
     args = parser.parse_args()
     darc.pin_numeric_paths()
     seeds = args.seeds or darc.PROTOCOLS[args.protocol][args.task]["seeds"]
     strengths = [tuple(int(v) for v in s.split(",")) for s in args.strength]
-    jobs = [(args.protocol, args.task, seed, part, *st) for st in strengths
+    jobs = [(args.protocol, args.task, seed, part, *st, args.joints) for st in strengths
             for seed in range(seeds) for part in ("test", "heldout")]
     with darc.worker_pool(2) as pool:
         for out in pool.imap_unordered(run_job, jobs):      # logged as each search ends

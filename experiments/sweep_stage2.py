@@ -15,6 +15,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 import darc  # noqa: E402  (the project's root, one folder up)
+import reacher2d as r2d  # noqa: E402
 
 # name: protocol and model, and what changes (episodes, or scale times the protocol's; TaskEnv
 # options env, PPO settings ppo, CESN settings cesn).
@@ -32,6 +33,13 @@ CONFIGS = {
     "darc_std-2": dict(protocol="ours", model="darc", ppo=dict(init_log_std=-2.0)),
     "darc_std-1.5": dict(protocol="ours", model="darc", ppo=dict(init_log_std=-1.5)),
     "darc_x3": dict(protocol="ours", model="darc", scale=3),
+    # On Reacher's joints: DARC's step and focus, more episodes; the torque baseline's std.
+    "darc_delta0.5": dict(protocol="ours", model="darc", env=dict(delta=0.5)),
+    "darc_delta0.25": dict(protocol="ours", model="darc", env=dict(delta=0.25)),
+    "darc_focus0.9": dict(protocol="ours", model="darc", env=dict(focus=0.9)),
+    "darc_x1.5": dict(protocol="ours", model="darc", scale=1.5),
+    "ppo_std-2": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-2.0)),
+    "ppo_std-3": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-3.0)),
     # The learner: an entropy bonus, wider networks, a smaller learning rate; on the obstacle
     # task at 15,000 episodes, also a larger initial std.
     "darc_ent0.003": dict(protocol="ours", model="darc", ppo=dict(ent_coef=0.003)),
@@ -75,17 +83,19 @@ CONFIGS = {
 }
 
 
-def job(task, name, seed):
+def job(task, name, seed, joints):
+    r2d.JOINT_MODEL = joints
     c = CONFIGS[name]
     cesn = (darc.protocol_cesn(c["protocol"], task, seed, **c.get("cesn", {}))
             if c["model"] == "darc" else None)
-    episodes = c.get("episodes") or c.get("scale", 1) * darc.model_settings(
-        c["protocol"], task, c["model"])["episodes"]
+    episodes = c.get("episodes") or int(c.get("scale", 1) * darc.model_settings(
+        c["protocol"], task, c["model"])["episodes"])
     run = darc.run_model(task, c["model"], seed, c["protocol"], cesn, darc.target_sets(task),
                          episodes=episodes, env_kw=c.get("env"), ppo_kw=c.get("ppo"),
                          ppo_config=c.get("ppo_config"))
     s = darc.summarize(task, [run])[c["model"]]
-    out = {"task": task, "config": name, "seed": seed, "episodes": run["episodes"],
+    out = {"task": task, "config": name, "seed": seed, "joints": joints,
+           "episodes": run["episodes"],
            "seconds": round(run["seconds"], 1), "test_collision_steps": s["collision_steps"],
            "final_std": run["history"]["std"][-1],
            "max_approx_kl": max(run["history"]["approx_kl"]), "curve": run["curve"]}
@@ -135,10 +145,13 @@ if __name__ == "__main__":
     parser.add_argument("log")
     parser.add_argument("configs", nargs="+", choices=tuple(CONFIGS))
     parser.add_argument("--seeds", type=int, default=4)
+    parser.add_argument("--joints", default=r2d.JOINT_MODEL, choices=tuple(r2d.JOINTS),
+                        help="reacher2d's joint model")
     args = parser.parse_args()
     darc.pin_numeric_paths()
     with darc.worker_pool(2) as pool:
-        jobs = [(args.task, name, s) for name in args.configs for s in range(args.seeds)]
+        jobs = [(args.task, name, s, args.joints) for name in args.configs
+                for s in range(args.seeds)]
         for out in pool.imap_unordered(run_job, jobs):      # logged as each run ends
             with open(args.log, "a") as f:
                 f.write(json.dumps(out) + "\n")

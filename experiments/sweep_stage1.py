@@ -1,0 +1,107 @@
+"""Stage-1 settings, measured: fit a protocol's CESN with some settings changed, one reservoir
+per seed (as `python darc.py` fits them), and run the CESN alone on the task's training,
+interpolated, test and held-out targets; append each seed's successes within 1 cm (and
+collision steps) to a JSON-lines log, then print the log's table for the configs asked for.
+
+    python experiments/sweep_stage1.py TASK LOG CONFIG [CONFIG ...] [--seeds N] [--joints J]
+
+A config is a protocol's CESN with changes (CONFIGS); --joints names reacher2d's joint model."""
+import argparse
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+import darc  # noqa: E402  (the project's root, one folder up)
+import reacher2d as r2d  # noqa: E402
+
+SETS = ("train", "interp", "test", "heldout")
+# name: protocol, and what changes: CESN settings (cesn), its inputs (feedback) or augmentation.
+CONFIGS = {
+    "ours": dict(protocol="ours"),
+    "ours_300": dict(protocol="ours", cesn=dict(n_reservoir=300)),
+    "ours_ridge0.1": dict(protocol="ours", cesn=dict(ridge=0.1)),
+    "ours_ridge0.01": dict(protocol="ours", cesn=dict(ridge=0.01)),
+    "ours_ridge10": dict(protocol="ours", cesn=dict(ridge=10.0)),
+    "ours_leak0.5": dict(protocol="ours", cesn=dict(leak=0.5)),
+    "ours_radius0.8": dict(protocol="ours", cesn=dict(spectral_radius=0.8)),
+    "ours_scales1": dict(protocol="ours", cesn=dict(context_scale=1.0, feedback_scale=1.0)),
+    "ours_feedback1": dict(protocol="ours", cesn=dict(feedback_scale=1.0)),
+    "ours_paper_augment": dict(protocol="ours", augment="paper"),
+    "paper": dict(protocol="paper"),
+    "paper_600": dict(protocol="paper", cesn=dict(n_reservoir=600)),
+    "paper_ridge1e-2": dict(protocol="paper", cesn=dict(ridge=1e-2)),
+    "paper_ridge1e-4": dict(protocol="paper", cesn=dict(ridge=1e-4)),
+    "paper_ridge1e-6": dict(protocol="paper", cesn=dict(ridge=1e-6)),
+    "paper_leak0.3": dict(protocol="paper", cesn=dict(leak=0.3)),
+    "paper_leak0.3_radius0.9": dict(protocol="paper", cesn=dict(leak=0.3, spectral_radius=0.9)),
+    "paper_leak0.3_radius0.9_ridge1e-4": dict(protocol="paper", cesn=dict(
+        leak=0.3, spectral_radius=0.9, ridge=1e-4)),
+    "paper_radius0.9": dict(protocol="paper", cesn=dict(spectral_radius=0.9)),
+    # slower reservoirs for the paper's reaching CESN (context only): leak, radius, ridge, size
+    **{f"paper_leak{leak}_radius{rho}_ridge{ridge}{f'_{n}' * (n != 300)}": dict(
+        protocol="paper", cesn=dict(leak=leak, spectral_radius=rho, ridge=ridge, n_reservoir=n))
+       for leak, rho, ridge, n in ((0.3, 0.9, 1e-6, 300), (0.2, 0.95, 1e-4, 300),
+                                   (0.2, 0.95, 1e-6, 300), (0.5, 0.9, 1e-4, 300),
+                                   (0.3, 0.9, 1e-4, 600), (0.2, 0.95, 1e-6, 600),
+                                   (0.1, 0.95, 1e-6, 300), (0.3, 0.99, 1e-6, 300),
+                                   (0.2, 0.95, 1e-8, 600), (0.2, 0.95, 1e-6, 1000),
+                                   (0.1, 0.95, 1e-6, 600))},
+    "paper_context1": dict(protocol="paper", cesn=dict(context_scale=1.0)),
+    "paper_context1_ridge1e-4": dict(protocol="paper", cesn=dict(context_scale=1.0,
+                                                                  ridge=1e-4)),
+}
+
+
+def job(task, name, seed, joints):
+    r2d.JOINT_MODEL = joints
+    c, sets = CONFIGS[name], darc.target_sets(task)
+    spec = darc.PROTOCOLS[c["protocol"]][task]
+    cesn = darc.fit_task_cesn(task, seed, feedback=c.get("feedback", spec["feedback"]),
+                              augment=c.get("augment", spec["augment"]),
+                              **darc.cesn_config(c["protocol"], **c.get("cesn", {})))
+    out = {"task": task, "config": name, "seed": seed, "joints": joints}
+    for s in SETS:
+        result = darc.evaluate(None, task, sets[s], cesn=cesn)
+        out[s] = darc.test_score(task, result)
+        out[s + "_collision_steps"] = int(result["collision_steps"].sum())
+    return out
+
+
+def run_job(args):     # imap_unordered passes one argument
+    return job(*args)
+
+
+def table(task, rows, names, joints):
+    """One markdown row per config: each set's successes summed over the seeds (per seed), and
+    the test and held-out collision steps."""
+    out = []
+    for name in names:
+        mine = sorted((r for r in rows if r["config"] == name and r["task"] == task
+                       and r["joints"] == joints), key=lambda r: r["seed"])
+        if not mine:
+            continue
+        cells = [f"{sum(r[s] for r in mine)} ({', '.join(str(r[s]) for r in mine)})"
+                 for s in SETS]
+        hits = sum(r["test_collision_steps"] + r["heldout_collision_steps"] for r in mine)
+        out.append(f"| {task} | {name} | {len(mine)} | {' | '.join(cells)} | {hits} |")
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("task", choices=("reach", "obstacle"))
+    parser.add_argument("log")
+    parser.add_argument("configs", nargs="+", choices=tuple(CONFIGS))
+    parser.add_argument("--seeds", type=int, default=4)
+    parser.add_argument("--joints", default=r2d.JOINT_MODEL, choices=tuple(r2d.JOINTS))
+    args = parser.parse_args()
+    darc.pin_numeric_paths()
+    with darc.worker_pool(2) as pool:
+        jobs = [(args.task, name, s, args.joints) for name in args.configs
+                for s in range(args.seeds)]
+        for out in pool.imap_unordered(run_job, jobs):      # logged as each run ends
+            with open(args.log, "a") as f:
+                f.write(json.dumps(out) + "\n")
+    with open(args.log) as f:
+        print(table(args.task, [json.loads(line) for line in f], args.configs, args.joints))
