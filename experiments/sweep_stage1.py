@@ -7,13 +7,13 @@ collision steps) to a JSON-lines log, then print the log's table for the configs
 
 A config is a protocol's CESN with changes (CONFIGS); --joints names reacher2d's joint model."""
 import argparse
-import json
 import os
 import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 import darc  # noqa: E402  (the project's root, one folder up)
 import reacher2d as r2d  # noqa: E402
+from sweep_stage2 import run_logged  # noqa: E402  (beside this script)
 
 SETS = ("train", "interp", "test", "heldout")
 # name: protocol, and what changes: CESN settings (cesn), its inputs (feedback) or augmentation.
@@ -97,11 +97,5 @@ if __name__ == "__main__":
     parser.add_argument("--joints", default=r2d.JOINT_MODEL, choices=tuple(r2d.JOINTS))
     args = parser.parse_args()
     darc.pin_numeric_paths()
-    with darc.worker_pool(2) as pool:
-        jobs = [(args.task, name, s, args.joints) for name in args.configs
-                for s in range(args.seeds)]
-        for out in pool.imap_unordered(run_job, jobs):      # logged as each run ends
-            with open(args.log, "a") as f:
-                f.write(json.dumps(out) + "\n")
-    with open(args.log) as f:
-        print(table(args.task, [json.loads(line) for line in f], args.configs, args.joints))
+    jobs = [(args.task, name, s, args.joints) for name in args.configs for s in range(args.seeds)]
+    print(table(args.task, run_logged(run_job, jobs, args.log), args.configs, args.joints))

@@ -111,6 +111,17 @@ def run_job(args):     # imap_unordered passes one argument
     return job(*args)
 
 
+def run_logged(run_job, jobs, log):
+    """Run the jobs two at a time, appending each one's result to the JSON-lines log as it
+    ends; return every row of the log."""
+    with darc.worker_pool(2) as pool:
+        for out in pool.imap_unordered(run_job, jobs):
+            with open(log, "a") as f:
+                f.write(json.dumps(out) + "\n")
+    with open(log) as f:
+        return [json.loads(line) for line in f]
+
+
 def final_std(rows):
     """' 0.55, 0.55 |': the runs' final policy std, or '' for runs that did not log it."""
     if "final_std" not in rows[0]:
@@ -149,11 +160,5 @@ if __name__ == "__main__":
                         help="reacher2d's joint model")
     args = parser.parse_args()
     darc.pin_numeric_paths()
-    with darc.worker_pool(2) as pool:
-        jobs = [(args.task, name, s, args.joints) for name in args.configs
-                for s in range(args.seeds)]
-        for out in pool.imap_unordered(run_job, jobs):      # logged as each run ends
-            with open(args.log, "a") as f:
-                f.write(json.dumps(out) + "\n")
-    with open(args.log) as f:
-        print(table(args.task, [json.loads(line) for line in f], args.configs))
+    jobs = [(args.task, name, s, args.joints) for name in args.configs for s in range(args.seeds)]
+    print(table(args.task, run_logged(run_job, jobs, args.log), args.configs))
