@@ -41,6 +41,7 @@ CONFIGS = {
     "ppo_std-2": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-2.0)),
     "ppo_std-3": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-3.0)),
     "ppo_std-4": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-4.0)),
+    "ppo_std-5": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-5.0)),
     # The learner: an entropy bonus, wider networks, a smaller learning rate; on the obstacle
     # task at 15,000 episodes, also a larger initial std.
     "darc_ent0.003": dict(protocol="ours", model="darc", ppo=dict(ent_coef=0.003)),
