@@ -76,6 +76,9 @@ CONFIGS = {
                                 ppo_config="paper_cleanrl", ppo=dict(minibatch_size=64)),
     "paper_ppo_15k": dict(protocol="paper", model="ppo", episodes=15_000,
                           ppo_config="paper_cleanrl"),
+    # On Reacher's joints: the paper's reaching DARC with the slow CESNs stage 1 chose there.
+    **{f"paper_darc_slow{n}": dict(protocol="paper", model="darc", cesn=dict(
+        n_reservoir=n, leak=0.2, spectral_radius=0.95, ridge=1e-6)) for n in (600, 1000)},
     # The paper's PPO completed by each of its two likely references (darc.PPO_CONFIGS), at
     # 64 x 64 (the references') and 32 x 32, DARC and the torque baseline, at 15,000 episodes.
     **{f"paper_{model}_15k_{ref}{tag}": dict(protocol="paper", model=model, episodes=15_000,
