@@ -520,37 +520,22 @@ def fit_task_cesn(task, seed=0, feedback=True, augment="relabel", **config):
 _CLEANRL = dict(hidden=(64, 64), rollout_steps=2048, epochs=10, minibatch_size=64,
                 gamma=0.99, gae_lambda=0.95, lr_actor=3e-4, lr_critic=3e-4)
 PPO_CONFIGS = {
-    # The paper's PPO, completed by one of the two PPOs a 2024 paper with its numbers most
-    # plausibly ran (see the research record for both, measured). The paper's numbers: actor and
-    # critic of four layers (two hidden), 2,000 transitions per update used over 100 epochs
-    # (read as 100 full-batch steps), Adam 1e-3 (actor) / 1e-4 (critic).
-    # Spinning Up's PPO (spinup/algos/pytorch/ppo) for the rest: 64 x 64 tanh, gamma 0.99, GAE
-    # lambda 0.97, a learned log std from -0.5, the policy's steps stopped once the approximate
-    # KL passes 1.5 x 0.01, the critic fitting rewards-to-go with a plain mean squared error
-    # (vf_coef 2 turns 0.5 vf_coef (V - R)^2 into it), PyTorch's Adam epsilon and float32; no
-    # learning-rate annealing, gradient clipping, or observation or reward normalisation.
-    "spinning_up": dict(hidden=(64, 64), rollout_steps=2000, epochs=100, minibatch_size=2000,
-                        gamma=0.99, gae_lambda=0.97, clip=0.2, vf_coef=2.0, lr_actor=1e-3,
-                        lr_critic=1e-4, anneal_lr=False, max_grad_norm=None, adam_eps=1e-8,
-                        init_log_std=-0.5, normalize_obs=False, scale_rewards=False,
-                        dtype="float32", target_kl=0.01, returns="rewards_to_go"),
-    # PPO-PyTorch's (nikhilbarhate99/PPO-PyTorch) for the rest, the paper protocol's: tanh
-    # layers (of 32 units, not its 64, which would take the protocol past 3 hours), a tanh on the
-    # mean, a fixed std of 0.6 lowered by 0.05 every 250,000 steps down to 0.1, gamma 0.99,
-    # Monte Carlo returns standardised over the rollout with advantage = return - V, loss
-    # -min(...) + 0.5 MSE - 0.01 entropy (vf_coef 1), PyTorch's Adam epsilon and float32; no
-    # annealing, gradient clipping, or observation or reward normalisation.
+    # The paper's PPO: its numbers (actor and critic of four layers, two hidden, 2,000
+    # transitions per update used over 100 epochs, read as 100 full-batch steps, Adam 1e-3 actor
+    # / 1e-4 critic), completed by PPO-PyTorch (nikhilbarhate99/PPO-PyTorch), whose structure
+    # and words the paper's text matches (experiments/sweep_stage2.py holds the other reading,
+    # Spinning Up's; the research record measures both): tanh layers (of 32 units, not its 64,
+    # which would take the protocol past 3 hours), a tanh on the mean, a fixed std of 0.6
+    # lowered by 0.05 every 250,000 steps down to 0.1, gamma 0.99, Monte Carlo returns
+    # standardised over the rollout with advantage = return - V, loss -min(...) + 0.5 MSE - 0.01
+    # entropy (vf_coef 1), PyTorch's Adam epsilon and float32; no annealing, gradient clipping,
+    # or observation or reward normalisation.
     "ppo_pytorch": dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size=2000,
                         gamma=0.99, clip=0.2, ent_coef=0.01, vf_coef=1.0, lr_actor=1e-3,
                         lr_critic=1e-4, anneal_lr=False, max_grad_norm=None, adam_eps=1e-8,
                         normalize_obs=False, scale_rewards=False, dtype="float32",
                         returns="normalized_mc", fixed_std=0.6, std_decay=(0.05, 250_000, 0.1),
                         tanh_mean=True),
-    # The paper's numbers completed by CleanRL (committed until the readings above were
-    # measured): its std collapsed to about 0.002 with no KL stop.
-    "paper_cleanrl": dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size=2000,
-                          gamma=0.99, gae_lambda=0.95, lr_actor=1e-3, lr_critic=1e-4,
-                          init_log_std=-0.5, dtype="float32"),
     # Ours, from CleanRL's. "short": a reaching episode has two decisions, so returns are Monte
     # Carlo (gamma = lambda = 1), updates come often (4 decisions per env, 30 epochs) and a small
     # initial std explores around the CESN alone. "long" (20-60 decisions): discounting, GAE
@@ -614,14 +599,13 @@ PAPER = {   # the paper's results, to print beside ours
 }
 
 
-def model_settings(protocol, task, model, quick=False, ppo_config=None):
-    """What a protocol trains for one model: episodes, TaskEnv options, PPO settings (those of
-    PPO_CONFIGS[ppo_config] instead, if given), k and the number of parallel envs."""
+def model_settings(protocol, task, model, quick=False, ppo_settings=None):
+    """What a protocol trains for one model: episodes, TaskEnv options, PPO settings (the dict
+    ppo_settings instead, whole, if given), k and the number of parallel envs."""
     if model not in TRAINED or model not in PROTOCOLS[protocol][task]:
         raise ValueError(f"the {protocol!r} protocol trains no {model!r} on {task!r}")
     m = PROTOCOLS[protocol][task][model]
-    ppo_kw = PPO_CONFIGS[ppo_config] if ppo_config else {**PPO_CONFIGS[m["ppo"]],
-                                                          **m.get("ppo_kw", {})}
+    ppo_kw = ppo_settings or {**PPO_CONFIGS[m["ppo"]], **m.get("ppo_kw", {})}
     return dict(episodes=QUICK["episodes"][task] if quick else m["episodes"], env_kw=m["env"],
                 ppo_kw=ppo_kw, k=m.get("k"),
                 num_envs=PROTOCOLS[protocol]["num_envs"])
@@ -735,12 +719,12 @@ def test_score(task, result):
 
 
 def run_model(task, model, seed, protocol, cesn, sets, quick=False, save_dir=None,
-              episodes=None, env_kw=None, ppo_kw=None, ppo_config=None):
+              episodes=None, env_kw=None, ppo_kw=None, ppo_settings=None):
     """One model with one seed (and that seed's CESN): PD, the CESN alone and the search need no
     training; DARC, PPO and PPO at k = 1 train as the protocol says (episodes, and entries of
-    env_kw and ppo_kw, override its settings; ppo_config names a PPO_CONFIGS entry to train
-    with instead of the protocol's) and are evaluated with their mean action, also
-    CURVE_POINTS times during training. Returns per-episode results."""
+    env_kw and ppo_kw, override its settings; ppo_settings replaces its PPO settings whole)
+    and are evaluated with their mean action, also CURVE_POINTS times during training. Returns
+    per-episode results."""
     t0, curve, held, history = time.perf_counter(), [], None, None
     if model == "pd":
         test = evaluate_pd(task, sets["test"])
@@ -751,7 +735,7 @@ def run_model(task, model, seed, protocol, cesn, sets, quick=False, save_dir=Non
         test, held = (search_contexts(task, sets[s], cesn, seed=seed, **config)
                       for s in ("test", "heldout"))
     else:
-        m = model_settings(protocol, task, model, quick, ppo_config)
+        m = model_settings(protocol, task, model, quick, ppo_settings)
         episodes, env_kw = episodes or m["episodes"], {**m["env_kw"], **(env_kw or {})}
         net, k = (cesn if model == "darc" else None), m["k"]
         every = max(1, episodes // CURVE_POINTS)
@@ -1054,9 +1038,14 @@ def pins_apply():
     return platform.machine().lower() in ("x86_64", "amd64") and _cpu_features()[0]["AVX2"]
 
 
+def pinned():
+    """True if this process runs with NUMERIC_PINS (they act only when NumPy loads)."""
+    return all(os.environ.get(k) == v for k, v in NUMERIC_PINS.items())
+
+
 def pin_numeric_paths():
     """Re-execute this process's command with NUMERIC_PINS set, where they apply and are unset."""
-    if pins_apply() and any(os.environ.get(k) != v for k, v in NUMERIC_PINS.items()):
+    if pins_apply() and not pinned():
         sys.stdout.flush()
         os.execve(sys.executable, sys.orig_argv, {**os.environ, **NUMERIC_PINS})
 
@@ -1094,9 +1083,8 @@ def numeric_environment():
             "machine": platform.machine(), "blas": f"{blas['name']} {blas['version']}",
             "blas_core": _openblas_core(),
             "simd": [name for name in dispatch if features.get(name)],
-            "pinned": all(os.environ.get(k) == v for k, v in NUMERIC_PINS.items()),
-            "env": {name: os.environ[name] for name in (*NUMERIC_PINS, *BLAS_THREADS,
-                                                        "OPENBLAS_L2_SIZE")
+            "pinned": pinned(),
+            "env": {name: os.environ[name] for name in (*NUMERIC_PINS, "OPENBLAS_L2_SIZE")
                     if name in os.environ}}
 
 
@@ -1162,9 +1150,10 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
     print(f"\n## {task}, protocol {protocol} ({seeds} seeds; {time.perf_counter() - t0:.0f} s)"
           f"\n\n{markdown_table(task, summary)}\n", flush=True)
     # What the runs computed with: this process's environment, and the workers' (each distinct).
-    environment = numeric_environment()
-    environment["workers"] = [e for i, e in enumerate(r["environment"] for r in runs)
-                              if e not in [r["environment"] for r in runs[:i]]]
+    environment = {**numeric_environment(), "workers": []}
+    for run in runs:
+        if run["environment"] not in environment["workers"]:
+            environment["workers"].append(run["environment"])
     summary.update(stage1=stage1, seconds=time.perf_counter() - t0, environment=environment,
                    settings=dict(
         protocol=protocol, seeds=seeds, cesn=cesns[0].config, feedback=spec["feedback"],
@@ -1215,7 +1204,8 @@ def main(argv=None, pin=False):
     summary = {task: run_task(task, args.protocol, args.quick, args.seeds, args.episodes, models,
                               out, args.workers)[0]
                for task in (TASKS if args.task == "all" else [args.task])}
-    print(f"total {time.perf_counter() - t0:.0f} s; wrote {out}/summary.json and the figures")
+    print(f"total {time.perf_counter() - t0:.0f} s; wrote "
+          f"{os.path.relpath(os.path.join(out, 'summary.json'))} and the figures")
     return summary
 
 

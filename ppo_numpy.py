@@ -331,8 +331,8 @@ class PPO:
         std = np.exp(self.log_std)
         z = (act - mean) / std
         logp = -0.5 * np.sum(z ** 2, axis=1) - np.sum(self.log_std) - 0.5 * self.act_dim * LOG_2PI
-        log_ratio = (logp - old_logp).astype(np.float64)
-        ratio = np.exp(logp - old_logp)
+        diff = logp - old_logp
+        ratio, log_ratio = np.exp(diff), diff.astype(np.float64)
         clipped = np.clip(ratio, 1 - self.clip, 1 + self.clip)
         pg_loss = -np.mean(np.minimum(ratio * adv, clipped * adv))
         v_err = v[:, 0] - ret

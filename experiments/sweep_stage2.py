@@ -17,6 +17,25 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import darc  # noqa: E402  (the project's root, one folder up)
 import reacher2d as r2d  # noqa: E402
 
+# The paper's PPO numbers (darc.PPO_CONFIGS["ppo_pytorch"]) completed by Spinning Up's PPO
+# (spinup/algos/pytorch/ppo) instead: 64 x 64 tanh, gamma 0.99, GAE lambda 0.97, a learned log
+# std from -0.5, the policy's steps stopped once the approximate KL passes 1.5 x 0.01, the
+# critic fitting rewards-to-go with a plain mean squared error (vf_coef 2 turns
+# 0.5 vf_coef (V - R)^2 into it), PyTorch's Adam epsilon and float32; no learning-rate
+# annealing, gradient clipping, or observation or reward normalisation.
+SPINNING_UP = dict(hidden=(64, 64), rollout_steps=2000, epochs=100, minibatch_size=2000,
+                   gamma=0.99, gae_lambda=0.97, clip=0.2, vf_coef=2.0, lr_actor=1e-3,
+                   lr_critic=1e-4, anneal_lr=False, max_grad_norm=None, adam_eps=1e-8,
+                   init_log_std=-0.5, normalize_obs=False, scale_rewards=False,
+                   dtype="float32", target_kl=0.01, returns="rewards_to_go")
+# The paper's numbers completed by CleanRL (the paper protocol's until the two references were
+# measured): its std collapsed to about 0.002 with no KL stop.
+PAPER_CLEANRL = dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size=2000,
+                     gamma=0.99, gae_lambda=0.95, lr_actor=1e-3, lr_critic=1e-4,
+                     init_log_std=-0.5, dtype="float32")
+READINGS = {"spinning_up": SPINNING_UP, "ppo_pytorch": darc.PPO_CONFIGS["ppo_pytorch"],
+            "paper_cleanrl": PAPER_CLEANRL}
+
 # name: protocol and model, and what changes (episodes, or scale times the protocol's; TaskEnv
 # options env, PPO settings ppo, CESN settings cesn).
 CONFIGS = {
@@ -71,18 +90,18 @@ CONFIGS = {
     # measured): 100 full-batch steps (the protocol's then) or 100 passes of minibatches of 64.
     # At 15,000 episodes.
     "paper_darc_15k": dict(protocol="paper", model="darc", episodes=15_000,
-                           ppo_config="paper_cleanrl"),
+                           ppo_settings=PAPER_CLEANRL),
     "paper_darc_15k_mb64": dict(protocol="paper", model="darc", episodes=15_000,
-                                ppo_config="paper_cleanrl", ppo=dict(minibatch_size=64)),
+                                ppo_settings=PAPER_CLEANRL, ppo=dict(minibatch_size=64)),
     "paper_ppo_15k": dict(protocol="paper", model="ppo", episodes=15_000,
-                          ppo_config="paper_cleanrl"),
+                          ppo_settings=PAPER_CLEANRL),
     # On Reacher's joints: the paper's reaching DARC with the slow CESNs stage 1 chose there.
     **{f"paper_darc_slow{n}": dict(protocol="paper", model="darc", cesn=dict(
         n_reservoir=n, leak=0.2, spectral_radius=0.95, ridge=1e-6)) for n in (600, 1000)},
     # The paper's PPO completed by each of its two likely references (darc.PPO_CONFIGS), at
     # 64 x 64 (the references') and 32 x 32, DARC and the torque baseline, at 15,000 episodes.
     **{f"paper_{model}_15k_{ref}{tag}": dict(protocol="paper", model=model, episodes=15_000,
-                                              ppo_config=ref, ppo=width)
+                                              ppo_settings=READINGS[ref], ppo=width)
        for model in ("darc", "ppo") for ref in ("spinning_up", "ppo_pytorch")
        for tag, width in (("_h64", dict(hidden=(64, 64))), ("_h32", dict(hidden=(32, 32))))},
 }
@@ -97,7 +116,7 @@ def job(task, name, seed, joints):
         c["protocol"], task, c["model"])["episodes"])
     run = darc.run_model(task, c["model"], seed, c["protocol"], cesn, darc.target_sets(task),
                          episodes=episodes, env_kw=c.get("env"), ppo_kw=c.get("ppo"),
-                         ppo_config=c.get("ppo_config"))
+                         ppo_settings=c.get("ppo_settings"))
     s = darc.summarize(task, [run])[c["model"]]
     out = {"task": task, "config": name, "seed": seed, "joints": joints,
            "episodes": run["episodes"],
