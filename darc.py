@@ -6,6 +6,7 @@ training), then the project's additions, the experiments, figures and command li
 in reacher2d.py and the PPO in ppo_numpy.py.
 """
 import argparse
+import contextlib
 import copy
 import json
 import multiprocessing
@@ -555,6 +556,7 @@ PAPER_PPO = "ppo_pytorch"    # the paper's PPO as its reference runs it (the rec
 PROTOCOLS = {
     "paper": {
         "num_envs": 50,    # 50 envs x 40 decisions: the paper's 2,000 transitions per update
+        "joints": "light",    # reacher2d's joints its committed run was made on
         "reach": dict(seeds=2, feedback=False, augment=None, search=dict(phases=2),
                       darc=dict(episodes=50_000, env=dict(action="context"), ppo=PAPER_PPO),
                       ppo=dict(episodes=200_000, env={}, ppo=PAPER_PPO)),
@@ -568,17 +570,22 @@ PROTOCOLS = {
     # Each change was measured over 4 seeds (docs/research.md).
     "ours": {
         "num_envs": 64,
+        "joints": "reacher",
         "cesn": dict(n_reservoir=600),
         "reach": dict(seeds=2, feedback=True, augment="relabel", search=dict(phases=2),
                       darc=dict(episodes=20_000, ppo="short", env=dict(
-                          action="delta", delta=1.0, time_left=True, focus=0.75)),
+                          action="delta", delta=1.0, time_left=True, focus=0.9)),
                       ppo=dict(episodes=20_000, env=dict(focus=0.75), ppo="short",
-                               ppo_kw=dict(init_log_std=-1.0)),   # the torque baseline's own
+                               ppo_kw=dict(init_log_std=-4.0)),   # the torque baseline's own
                       ppo_k1=dict(episodes=20_000, env={}, ppo="k1", k=1)),
+        # A weaker ridge extrapolates further around the obstacle (the circle, which reuses
+        # these demonstrations, keeps ridge 1: its CESN is fitted with its own settings).
         "obstacle": dict(seeds=4, feedback=True, augment="relabel", search=dict(phases=4),
+                         cesn=dict(ridge=0.1),
                          darc=dict(episodes=15_000, ppo="long", env=dict(
                              action="delta", delta=0.25, time_left=True, focus=0.75)),
-                         ppo=dict(episodes=15_000, env=dict(focus=0.75), ppo="long"),
+                         ppo=dict(episodes=15_000, env=dict(focus=0.75), ppo="long",
+                                  ppo_kw=dict(init_log_std=-4.0)),
                          ppo_k1=dict(episodes=15_000, env={}, ppo="k1", k=1)),
         "circle": dict(seeds=3, feedback=True, augment="relabel", search=None,
                        darc=dict(episodes=6_000, env=dict(action="offset"), ppo="track"),
@@ -611,16 +618,28 @@ def model_settings(protocol, task, model, quick=False, ppo_settings=None):
                 num_envs=PROTOCOLS[protocol]["num_envs"])
 
 
-def cesn_config(protocol, **config):
-    """A protocol's CESN settings: CESN_CONFIG, overridden by the protocol's, then config's."""
-    return {**CESN_CONFIG, **PROTOCOLS[protocol].get("cesn", {}), **config}
+def cesn_config(protocol, task=None, **config):
+    """A protocol's CESN settings: CESN_CONFIG, overridden by the protocol's, then by its task's
+    (if a task is given), then by config."""
+    task_config = PROTOCOLS[protocol][task].get("cesn", {}) if task else {}
+    return {**CESN_CONFIG, **PROTOCOLS[protocol].get("cesn", {}), **task_config, **config}
 
 
 def protocol_cesn(protocol, task, seed, **config):
     """Stage 1 of a protocol for one training seed: the CESN of cesn_config, fitted with seed."""
     spec = PROTOCOLS[protocol][task]
     return fit_task_cesn(task, seed, feedback=spec["feedback"], augment=spec["augment"],
-                         **cesn_config(protocol, **config))
+                         **cesn_config(protocol, task, **config))
+
+
+@contextlib.contextmanager
+def protocol_joints(protocol):
+    """reacher2d's default joints set to the protocol's (PROTOCOLS) while the block runs."""
+    before, r2d.JOINT_MODEL = r2d.JOINT_MODEL, PROTOCOLS[protocol]["joints"]
+    try:
+        yield
+    finally:
+        r2d.JOINT_MODEL = before
 
 
 # ---------------------------------------------------------------------------------------
@@ -771,7 +790,8 @@ def load_trained(task, directory="results"):
     """The models a run of `python darc.py` trained for a task, without training, as its
     summary.json records them: {"cesn": [CESN per seed], "darc": [PPO per seed], "ppo": [...],
     ..., "env": each model's TaskEnv options, "k": each model's decision period (None: the
-    task's), "protocol"}. Seed s of a model ran with CESN s."""
+    task's), "protocol"}. Seed s of a model ran with CESN s, on the protocol's joints (evaluate
+    inside `with protocol_joints(protocol):`)."""
     try:
         with open(os.path.join(directory, "summary.json")) as f:
             settings = json.load(f)[task]["settings"]
@@ -1088,14 +1108,20 @@ def numeric_environment():
                     if name in os.environ}}
 
 
-def worker_pool(workers):
+def _use_joints(joints):
+    r2d.JOINT_MODEL = joints
+
+
+def worker_pool(workers, joints=None):
     """A pool of `workers` processes whose BLAS each start with their share of the cores (a
-    NumPy starts a thread per core: two such processes side by side ran 3-4x slower). NumPy
-    reads the counts when it loads, so the workers are spawned, not forked from this process."""
+    NumPy starts a thread per core: two such processes side by side ran 3-4x slower), and whose
+    arms get reacher2d's `joints` (default: this process's). NumPy reads the counts when it
+    loads, so the workers are spawned, not forked from this process."""
     added = [name for name in BLAS_THREADS if name not in os.environ]
     os.environ.update({name: str(max(1, (os.cpu_count() or 1) // workers)) for name in added})
     try:   # the workers start here, with this environment
-        return multiprocessing.get_context("spawn").Pool(workers)
+        return multiprocessing.get_context("spawn").Pool(
+            workers, initializer=_use_joints, initargs=(joints or r2d.JOINT_MODEL,))
     finally:
         for name in added:
             del os.environ[name]
@@ -1111,8 +1137,13 @@ def summary_json(summary):
 def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, models=None,
              out="results", workers=2):
     """Stage 1 (a CESN per seed) and the protocol's models (or those of `models` it has) on a
-    task; writes the models, figures, GIF and the task's entry of out/summary.json (its results
-    and settings), returns (that entry, runs)."""
+    task, on the protocol's joints; writes the models, figures, GIF and the task's entry of
+    out/summary.json (its results and settings), returns (that entry, runs)."""
+    with protocol_joints(protocol):
+        return _run_task(task, protocol, quick, seeds, episodes, models, out, workers)
+
+
+def _run_task(task, protocol, quick, seeds, episodes, models, out, workers):
     spec, t0 = PROTOCOLS[protocol][task], time.perf_counter()
     seeds = seeds or (QUICK["seeds"] if quick else spec["seeds"])
     offered = [m for m in MODELS if m in ("pd", "cesn") or (m in TRAINED and m in spec)
@@ -1156,8 +1187,9 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
             environment["workers"].append(run["environment"])
     summary.update(stage1=stage1, seconds=time.perf_counter() - t0, environment=environment,
                    settings=dict(
-        protocol=protocol, seeds=seeds, cesn=cesns[0].config, feedback=spec["feedback"],
-        augment=spec["augment"], search=spec["search"], models=models, **settings))
+        protocol=protocol, joints=r2d.JOINT_MODEL, seeds=seeds, cesn=cesns[0].config,
+        feedback=spec["feedback"], augment=spec["augment"], search=spec["search"], models=models,
+        **settings))
     path, everything = os.path.join(out, "summary.json"), {}
     if os.path.exists(path):   # one entry per task: running one task keeps the others'
         with open(path) as f:

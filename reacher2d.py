@@ -39,7 +39,7 @@ DAMPING = 0.01               # N m s / rad viscous joint damping
 REACHER = dict(armature=1.0, damping=1.0, gear=200.0, joint2_range=3.0)
 LIGHT = dict(armature=0.0, damping=DAMPING, gear=GEAR, joint2_range=None)   # the bare links
 JOINTS = {"reacher": REACHER, "light": LIGHT}
-JOINT_MODEL = "light"        # the joints an arm gets unless told
+JOINT_MODEL = "reacher"      # the joints an arm gets unless told
 DT = 0.02                    # control period (s), 50 Hz
 SUBSTEPS = 10                # pymunk steps per control step: < 1 mm from an RK4 reference
 HOME_Q = (-np.pi / 2, np.pi / 2)  # default initial joint angles (rad): tip at (0.11, -0.10)

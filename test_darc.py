@@ -23,40 +23,48 @@ OBSTACLE = r2d.Obstacle((0.15, 0.05), 0.02)
 # reacher2d.py
 # ---------------------------------------------------------------------------------------
 def rk4_reference(env, q0, qdot0, actions, fine=200):
-    """Integrate the analytic 2-link equations of motion M(q) qdd + C(q, qd) + c qd = tau with a
-    fine RK4, using the masses, inertias and damping of env's pymunk bodies."""
+    """Integrate the analytic 2-link equations of motion M(q) qdd + C(q, qd) = Q with a fine
+    RK4, using the masses, inertias (armature included), gear and damping of env's arm. The
+    light joints: Q = gear a - c qd at the joints. Reacher's: the link torques
+    (gear a1 - c w1, gear (a1 + a2) - c w2) against the base, w = J qd the links' absolute
+    angular velocities, J = [[1, 0], [1, 1]], so Q = J^T (link torques)."""
     b1, b2 = env.links
     m1, m2, i1, i2 = b1.mass, b2.mass, b1.moment, b2.moment
     lc1, lc2, l1 = b1.center_of_gravity.x, b2.center_of_gravity.x, r2d.L1
-    damping = env.damping
+    damping, gear, jac = env.damping, env.vec.gear, np.array([[1.0, 0.0], [1.0, 1.0]])
+    if env.joint_model == "reacher":
+        force = lambda a, qd: jac.T @ (gear * (jac @ a) - damping * (jac @ qd))
+    else:
+        force = lambda a, qd: gear * a - damping * qd
 
-    def f(s, tau):
+    def f(s, a):
         q2, qd1, qd2 = s[1], s[2], s[3]
         m11 = i1 + i2 + m1 * lc1 ** 2 + m2 * (l1 ** 2 + lc2 ** 2 + 2 * l1 * lc2 * np.cos(q2))
         m12 = i2 + m2 * (lc2 ** 2 + l1 * lc2 * np.cos(q2))
         m22 = i2 + m2 * lc2 ** 2
         h = m2 * l1 * lc2 * np.sin(q2)
         coriolis = np.array([-h * (2 * qd1 * qd2 + qd2 ** 2), h * qd1 ** 2])
-        qdd = np.linalg.solve([[m11, m12], [m12, m22]], tau - coriolis - damping * s[2:])
+        qdd = np.linalg.solve([[m11, m12], [m12, m22]], force(a, s[2:]) - coriolis)
         return np.concatenate([s[2:], qdd])
 
     s, h, tips = np.concatenate([q0, qdot0]), env.dt / fine, []
     for a in actions:
-        tau = r2d.GEAR * np.clip(a, -1, 1)
+        a = np.clip(a, -1, 1)
         for _ in range(fine):
-            k1 = f(s, tau)
-            k2 = f(s + h / 2 * k1, tau)
-            k3 = f(s + h / 2 * k2, tau)
-            k4 = f(s + h * k3, tau)
+            k1 = f(s, a)
+            k2 = f(s + h / 2 * k1, a)
+            k3 = f(s + h / 2 * k2, a)
+            k4 = f(s + h * k3, a)
             s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         tips.append(r2d.forward_kinematics(s[:2]))
     return np.array(tips)
 
 
-def test_pymunk_matches_analytic_equations_of_motion():
+@pytest.mark.parametrize("joints", ["light", "reacher"])
+def test_pymunk_matches_analytic_equations_of_motion(joints):
     target = (-0.05, 0.15)
-    actions = r2d.collect_demonstrations([target], 50)[0]["trajectory"][:, 2:]
-    env = r2d.Reacher2D()
+    actions = r2d.collect_demonstrations([target], 50, joints=joints)[0]["trajectory"][:, 2:]
+    env = r2d.Reacher2D(joints=joints)
     env.reset(options={"target": target})
     tips = np.array([env.step(a)[0][10:] for a in actions])
     ref = rk4_reference(env, np.array(r2d.HOME_Q), np.zeros(2), actions)
@@ -84,8 +92,9 @@ def test_energy_and_momentum_conserved_without_damping_or_torque(joints, qdot):
     assert abs(lz - l0) / abs(l0) < 0.01
 
 
-def test_joint_constraints_hold_and_long_runs_stay_finite():
-    env, rng = r2d.Reacher2D(seed=0), np.random.default_rng(0)
+@pytest.mark.parametrize("joints", ["light", "reacher"])
+def test_joint_constraints_hold_and_long_runs_stay_finite(joints):
+    env, rng = r2d.Reacher2D(seed=0, joints=joints), np.random.default_rng(0)
     env.reset(seed=0)
     for _ in range(1000):
         env.step(rng.uniform(-1, 1, 2))
@@ -95,7 +104,9 @@ def test_joint_constraints_hold_and_long_runs_stay_finite():
     for a in actions:
         obs = env.step(a)[0]
         top = max(top, abs(obs[6]), abs(obs[7]))
-    assert np.all(np.isfinite(obs)) and top < 50.0      # no blow-up (torque/damping ~ 6 rad/s)
+    # No blow-up: a damped joint's speed stays near gear / damping, the full torque's terminal
+    # speed (light: 6 rad/s, Reacher's: 200 rad/s; the links' coupling adds some).
+    assert np.all(np.isfinite(obs)) and top < 2 * env.vec.gear / env.damping
     assert np.linalg.norm(env.fingertip - r2d.forward_kinematics(env.q)) < 0.001
 
 
@@ -552,7 +563,8 @@ OURS_TRAINING = {
               -23.899919340052644],
     "k1": [3, 6.7741083925732815, -9.112248600810538, -0.9834129273214657, 0]}
 OURS_SCRIPT = """
-import json, darc
+import json, darc, reacher2d
+reacher2d.JOINT_MODEL = "light"    # the arm these numbers were measured on
 cesn, out = darc.fit_task_cesn("reach", n_reservoir=60), {}
 for name, task, episodes in (("short", "reach", 400), ("long", "obstacle", 60),
                              ("track", "reach", 400), ("k1", "reach", 20)):
@@ -998,11 +1010,13 @@ def test_focus_draws_unsolved_goals_more_and_tracks_success():
 def test_load_trained_reproduces_the_committed_reaching_success(tmp_path):
     # Evaluated as in the run: a fresh process whose BLAS has one thread, like each worker.
     for results in ("results", os.path.join("results", "paper")):
-        code = ("import json, numpy as np, darc, sys; t = darc.load_trained('reach', sys.argv[1]); "
-                "goals = darc.target_sets('reach')['test']; "
-                "print(sum(int(np.sum(darc.evaluate(a.act, 'reach', goals, cesn=c, "
-                "env_kw=t['env']['darc'])['final_distance'] < darc.SUCCESS_RADIUS)) "
-                "for a, c in zip(t['darc'], t['cesn'])))")
+        code = """if True:
+            import numpy as np, darc, sys
+            t, goals = darc.load_trained('reach', sys.argv[1]), darc.target_sets('reach')['test']
+            with darc.protocol_joints(t['protocol']):
+                print(sum(int(np.sum(darc.evaluate(a.act, 'reach', goals, cesn=c,
+                      env_kw=t['env']['darc'])['final_distance'] < darc.SUCCESS_RADIUS))
+                      for a, c in zip(t['darc'], t['cesn'])))"""
         one = {name: "1" for name in darc.BLAS_THREADS}
         run = subprocess.run([sys.executable, "-c", code, results], cwd=HERE,
                              capture_output=True, text=True, env={**os.environ, **one},

@@ -1,14 +1,17 @@
 """The README's results tables: per task, the paper's figures beside each protocol's committed
 run (results/summary.json and results/paper/summary.json), and the tight search bound of
-results/sweeps/search_bound.jsonl (experiments/search_bound.py) as a row "tight".
+results/sweeps/search_bound*.jsonl (experiments/search_bound.py) as a row "tight", from the
+searches on each protocol's own CESN and joints.
 
     python experiments/readme_tables.py"""
+import glob
 import json
 import os
 import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 import darc  # noqa: E402  (the project's root, one folder up)
+import search_bound  # noqa: E402  (beside this script)
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 
@@ -23,7 +26,8 @@ def comparison_table(task, summaries):
         if task == "circle":
             return f"{s['tracking_error_mean'] * 1000:.2f} ± {s['tracking_error_sem'] * 1000:.2f} mm"
         held = f" ({s['heldout_success']}/{s['heldout_n']})" if "heldout_n" in s else ""
-        hits = f", {s['collision_steps']} collision steps" if s["collision_steps"] else ""
+        steps = s["collision_steps"]
+        hits = f", {steps} collision step{'s' * (steps != 1)}" if steps else ""
         return f"{s['success']}/{s['n']}{held}{hits}"
     names = list(summaries)
     rows = ["| model | the paper | " + " | ".join(f"`--protocol {p}`" for p in names) + " |",
@@ -41,9 +45,10 @@ TIGHT = {"reach": (2, 32, 20), "obstacle": (10, 32, 20)}   # phases, population,
 def tight_bound(rows, protocol, task):
     """The tight search's entry in summary.json's format (success, n, held-out), summed over
     the seeds it ran for, with the protocol's CESN size (None if it has not run)."""
-    units = darc.cesn_config(protocol)["n_reservoir"]
-    mine = [r for r in rows if (r["protocol"], r["task"], r["n_reservoir"]) == (protocol, task,
-                                                                                 units)
+    cesn = darc.cesn_config(protocol, task)
+    own = (protocol, task, cesn["n_reservoir"], cesn["ridge"], darc.PROTOCOLS[protocol]["joints"])
+    mine = [r for r in map(search_bound.with_defaults, rows)
+            if (r["protocol"], r["task"], r["n_reservoir"], r["ridge"], r["joints"]) == own
             and (r["phases"], r["population"], r["iterations"]) == TIGHT.get(task)]
     part = lambda name, key: sum(r[key] for r in mine if r["set"] == name)
     if not mine:
@@ -57,8 +62,9 @@ if __name__ == "__main__":
     for protocol, path in (("paper", "results/paper"), ("ours", "results")):
         with open(os.path.join(ROOT, path, "summary.json")) as f:
             summaries[protocol] = json.load(f)
-    log = os.path.join(ROOT, "results", "sweeps", "search_bound.jsonl")
-    bounds = [json.loads(line) for line in open(log)] if os.path.exists(log) else []
+    bounds = [json.loads(line) for log in glob.glob(os.path.join(ROOT, "results", "sweeps",
+                                                                  "search_bound*.jsonl"))
+              for line in open(log)]
     for protocol, summary in summaries.items():
         for task in TIGHT:
             tight = tight_bound(bounds, protocol, task)

@@ -26,7 +26,7 @@ def job(protocol, task, seed, part, phases, population, iterations, joints):
                                  population=population, iterations=iterations, seed=seed)
     ok = (found["final_distance"] < darc.SUCCESS_RADIUS) & (found["collision_steps"] == 0)
     return {"protocol": protocol, "task": task, "seed": seed, "n_reservoir": cesn.n_reservoir,
-            "set": part, "phases": phases, "joints": joints,
+            "ridge": cesn.config["ridge"], "set": part, "phases": phases, "joints": joints,
             "population": population, "iterations": iterations, "success": int(ok.sum()),
             "n": len(ok), "seconds": round(time.perf_counter() - t0, 1)}
 
@@ -35,21 +35,27 @@ def run_job(args):     # imap_unordered passes one argument
     return job(*args)
 
 
+def with_defaults(row):
+    """A logged row with the fields rows logged before them lacked (the light joints, ridge 1)."""
+    return {"joints": "light", "ridge": 1.0, **row}
+
+
 def table(rows):
     """One markdown row per protocol, task, CESN size and strength: test and held-out, summed
     over seeds."""
-    fields = ("protocol", "task", "n_reservoir", "phases", "population", "iterations", "joints")
-    out = ["| protocol | task | CESN units | search | joints | seeds | test | held-out "
+    fields = ("protocol", "task", "n_reservoir", "phases", "population", "iterations", "joints",
+              "ridge")
+    out = ["| protocol | task | CESN units | search | joints, ridge | seeds | test | held-out "
            "| s per set |",
            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    rows = [{"joints": "light", **r} for r in rows]    # rows from before the joint models
+    rows = [with_defaults(r) for r in rows]
     for key in sorted({tuple(r[f] for f in fields) for r in rows}):
         mine = [r for r in rows if tuple(r[f] for f in fields) == key]
         score = {part: [r for r in mine if r["set"] == part] for part in ("test", "heldout")}
         cells = [f"{sum(r['success'] for r in v)}/{sum(r['n'] for r in v)}"
                  for v in score.values()]
         out.append(f"| {key[0]} | {key[1]} | {key[2]} | {key[3]} phases, {key[4]} x {key[5]} | "
-                   f"{key[6]} | {len(score['test'])} | {cells[0]} | {cells[1]} | "
+                   f"{key[6]}, {key[7]:g} | {len(score['test'])} | {cells[0]} | {cells[1]} | "
                    f"{np.mean([r['seconds'] for r in mine]):.0f} |")
     return "\n".join(out)
 

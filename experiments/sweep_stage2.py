@@ -37,7 +37,8 @@ READINGS = {"spinning_up": SPINNING_UP, "ppo_pytorch": darc.PPO_CONFIGS["ppo_pyt
             "paper_cleanrl": PAPER_CLEANRL}
 
 # name: protocol and model, and what changes (episodes, or scale times the protocol's; TaskEnv
-# options env, PPO settings ppo, CESN settings cesn).
+# options env, PPO settings ppo, CESN settings cesn). Each is relative to the protocol as it
+# stands when run: the log's rows say when (its "joints"; the research record, the commit).
 CONFIGS = {
     "darc": dict(protocol="ours", model="darc"),
     # The CESN: its ridge and size.
