@@ -49,6 +49,7 @@ def tight_bound(rows, protocol, task):
     own = (protocol, task, cesn["n_reservoir"], cesn["ridge"], darc.PROTOCOLS[protocol]["joints"])
     mine = [r for r in map(search_bound.with_defaults, rows)
             if (r["protocol"], r["task"], r["n_reservoir"], r["ridge"], r["joints"]) == own
+            and (r["cesn"], r["action"]) == ({}, "offset")
             and (r["phases"], r["population"], r["iterations"]) == TIGHT.get(task)]
     part = lambda name, key: sum(r[key] for r in mine if r["set"] == name)
     if not mine:

@@ -4,7 +4,8 @@ test and held-out sets that darc.search_contexts brings within 1 cm with no coll
 Appends one JSON line per seed, set and strength to LOG and prints the table of LOG.
 
     python experiments/search_bound.py PROTOCOL TASK LOG [--seeds N]
-        [--strength PHASES,POPULATION,ITERATIONS ...] [--joints J]"""
+        [--strength PHASES,POPULATION,ITERATIONS ...] [--joints J] [--cesn JSON]
+        [--action offset|context]"""
 import argparse
 import json
 import os
@@ -18,15 +19,17 @@ import darc  # noqa: E402  (the project's root, one folder up)
 import reacher2d as r2d  # noqa: E402
 
 
-def job(protocol, task, seed, part, phases, population, iterations, joints):
+def job(protocol, task, seed, part, phases, population, iterations, joints, cesn_kw, action):
     r2d.JOINT_MODEL = joints
     t0 = time.perf_counter()
-    cesn = darc.protocol_cesn(protocol, task, seed)
+    cesn = darc.protocol_cesn(protocol, task, seed, **cesn_kw)
     found = darc.search_contexts(task, darc.target_sets(task)[part], cesn, phases=phases,
-                                 population=population, iterations=iterations, seed=seed)
+                                 population=population, iterations=iterations, seed=seed,
+                                 env_kw=dict(action=action))
     ok = (found["final_distance"] < darc.SUCCESS_RADIUS) & (found["collision_steps"] == 0)
     return {"protocol": protocol, "task": task, "seed": seed, "n_reservoir": cesn.n_reservoir,
-            "ridge": cesn.config["ridge"], "set": part, "phases": phases, "joints": joints,
+            "ridge": cesn.config["ridge"], "cesn": cesn_kw, "action": action,
+            "set": part, "phases": phases, "joints": joints,
             "population": population, "iterations": iterations, "success": int(ok.sum()),
             "n": len(ok), "seconds": round(time.perf_counter() - t0, 1)}
 
@@ -36,26 +39,27 @@ def run_job(args):     # imap_unordered passes one argument
 
 
 def with_defaults(row):
-    """A logged row with the fields rows logged before them lacked (the light joints, ridge 1)."""
-    return {"joints": "light", "ridge": 1.0, **row}
+    """A logged row with the fields rows logged before them lacked (the light joints, ridge 1,
+    the protocol's CESN, the offset action)."""
+    return {"joints": "light", "ridge": 1.0, "cesn": {}, "action": "offset", **row}
 
 
 def table(rows):
     """One markdown row per protocol, task, CESN size and strength: test and held-out, summed
     over seeds."""
     fields = ("protocol", "task", "n_reservoir", "phases", "population", "iterations", "joints",
-              "ridge")
-    out = ["| protocol | task | CESN units | search | joints, ridge | seeds | test | held-out "
-           "| s per set |",
+              "ridge", "cesn", "action")
+    out = ["| protocol | task | CESN units | search | joints, ridge, CESN changes, action | seeds "
+           "| test | held-out | s per set |",
            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    rows = [with_defaults(r) for r in rows]
+    rows = [{**r, "cesn": json.dumps(r["cesn"])} for r in map(with_defaults, rows)]
     for key in sorted({tuple(r[f] for f in fields) for r in rows}):
         mine = [r for r in rows if tuple(r[f] for f in fields) == key]
         score = {part: [r for r in mine if r["set"] == part] for part in ("test", "heldout")}
         cells = [f"{sum(r['success'] for r in v)}/{sum(r['n'] for r in v)}"
                  for v in score.values()]
         out.append(f"| {key[0]} | {key[1]} | {key[2]} | {key[3]} phases, {key[4]} x {key[5]} | "
-                   f"{key[6]}, {key[7]:g} | {len(score['test'])} | {cells[0]} | {cells[1]} | "
+                   f"{key[6]}, {key[7]:g}, {key[8]}, {key[9]} | {len(score['test'])} | {cells[0]} | {cells[1]} | "
                    f"{np.mean([r['seconds'] for r in mine]):.0f} |")
     return "\n".join(out)
 
@@ -70,12 +74,16 @@ if __name__ == "__main__":
                         help="PHASES,POPULATION,ITERATIONS (default 4,16,10, the run's)")
     parser.add_argument("--joints", default=r2d.JOINT_MODEL, choices=tuple(r2d.JOINTS),
                         help="reacher2d's joint model")
+    parser.add_argument("--cesn", type=json.loads, default={},
+                        help='changes to the protocol\'s CESN settings, as JSON: \'{"leak": 0.2}\'')
+    parser.add_argument("--action", default="offset", choices=("offset", "context"),
+                        help="what a held action sets (darc.TaskEnv's action; default offset)")
     args = parser.parse_args()
     darc.pin_numeric_paths()
     seeds = args.seeds or darc.PROTOCOLS[args.protocol][args.task]["seeds"]
     strengths = [tuple(int(v) for v in s.split(",")) for s in args.strength]
-    jobs = [(args.protocol, args.task, seed, part, *st, args.joints) for st in strengths
-            for seed in range(seeds) for part in ("test", "heldout")]
+    jobs = [(args.protocol, args.task, seed, part, *st, args.joints, args.cesn, args.action)
+            for st in strengths for seed in range(seeds) for part in ("test", "heldout")]
     with darc.worker_pool(2) as pool:
         for out in pool.imap_unordered(run_job, jobs):      # logged as each search ends
             with open(args.log, "a") as f:
