@@ -6,7 +6,6 @@ training), then the project's additions, the experiments, figures and command li
 in reacher2d.py and the PPO in ppo_numpy.py.
 """
 import argparse
-import contextlib
 import copy
 import json
 import multiprocessing
@@ -556,21 +555,27 @@ PAPER_PPO = "ppo_pytorch"    # the paper's PPO as its reference runs it (the rec
 PROTOCOLS = {
     "paper": {
         "num_envs": 50,    # 50 envs x 40 decisions: the paper's 2,000 transitions per update
-        "joints": "light",    # reacher2d's joints its committed run was made on
+        # On Reacher's joints a CESN driven by the context alone must get an open-loop torque
+        # sequence into a double integrator right to its last step: a slow reservoir and a
+        # weak ridge reproduce most demonstrations (161/200, against 8/200 with CESN_CONFIG).
         "reach": dict(seeds=2, feedback=False, augment=None, search=dict(phases=2),
+                      cesn=dict(n_reservoir=600, leak=0.2, spectral_radius=0.95, ridge=1e-6),
                       darc=dict(episodes=50_000, env=dict(action="context"), ppo=PAPER_PPO),
                       ppo=dict(episodes=200_000, env={}, ppo=PAPER_PPO)),
+        # With feedback a leak of 0.3 reproduces more (314/320 against 285/320 demonstrations;
+        # the circle's CESN alone 17.7 against 34.8 mm).
         "obstacle": dict(seeds=4, feedback=True, augment="paper", search=dict(phases=4),
+                         cesn=dict(leak=0.3),
                          darc=dict(episodes=50_000, env=dict(action="context"), ppo=PAPER_PPO),
                          ppo=dict(episodes=200_000, env={}, ppo=PAPER_PPO)),
         "circle": dict(seeds=3, feedback=True, augment="paper", search=None,
+                       cesn=dict(leak=0.3),
                        darc=dict(episodes=30_000, env=dict(action="context"), ppo=PAPER_PPO),
                        ppo=dict(episodes=30_000, env={}, ppo=PAPER_PPO)),
     },
     # Each change was measured over 4 seeds (docs/research.md).
     "ours": {
         "num_envs": 64,
-        "joints": "reacher",
         "cesn": dict(n_reservoir=600),
         "reach": dict(seeds=2, feedback=True, augment="relabel", search=dict(phases=2),
                       darc=dict(episodes=20_000, ppo="short", env=dict(
@@ -630,16 +635,6 @@ def protocol_cesn(protocol, task, seed, **config):
     spec = PROTOCOLS[protocol][task]
     return fit_task_cesn(task, seed, feedback=spec["feedback"], augment=spec["augment"],
                          **cesn_config(protocol, task, **config))
-
-
-@contextlib.contextmanager
-def protocol_joints(protocol):
-    """reacher2d's default joints set to the protocol's (PROTOCOLS) while the block runs."""
-    before, r2d.JOINT_MODEL = r2d.JOINT_MODEL, PROTOCOLS[protocol]["joints"]
-    try:
-        yield
-    finally:
-        r2d.JOINT_MODEL = before
 
 
 # ---------------------------------------------------------------------------------------
@@ -790,8 +785,7 @@ def load_trained(task, directory="results"):
     """The models a run of `python darc.py` trained for a task, without training, as its
     summary.json records them: {"cesn": [CESN per seed], "darc": [PPO per seed], "ppo": [...],
     ..., "env": each model's TaskEnv options, "k": each model's decision period (None: the
-    task's), "protocol"}. Seed s of a model ran with CESN s, on the protocol's joints (evaluate
-    inside `with protocol_joints(protocol):`)."""
+    task's), "protocol"}. Seed s of a model ran with CESN s."""
     try:
         with open(os.path.join(directory, "summary.json")) as f:
             settings = json.load(f)[task]["settings"]
@@ -1108,20 +1102,14 @@ def numeric_environment():
                     if name in os.environ}}
 
 
-def _use_joints(joints):
-    r2d.JOINT_MODEL = joints
-
-
-def worker_pool(workers, joints=None):
+def worker_pool(workers):
     """A pool of `workers` processes whose BLAS each start with their share of the cores (a
-    NumPy starts a thread per core: two such processes side by side ran 3-4x slower), and whose
-    arms get reacher2d's `joints` (default: this process's). NumPy reads the counts when it
-    loads, so the workers are spawned, not forked from this process."""
+    NumPy starts a thread per core: two such processes side by side ran 3-4x slower). NumPy
+    reads the counts when it loads, so the workers are spawned, not forked from this process."""
     added = [name for name in BLAS_THREADS if name not in os.environ]
     os.environ.update({name: str(max(1, (os.cpu_count() or 1) // workers)) for name in added})
     try:   # the workers start here, with this environment
-        return multiprocessing.get_context("spawn").Pool(
-            workers, initializer=_use_joints, initargs=(joints or r2d.JOINT_MODEL,))
+        return multiprocessing.get_context("spawn").Pool(workers)
     finally:
         for name in added:
             del os.environ[name]
@@ -1137,13 +1125,8 @@ def summary_json(summary):
 def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, models=None,
              out="results", workers=2):
     """Stage 1 (a CESN per seed) and the protocol's models (or those of `models` it has) on a
-    task, on the protocol's joints; writes the models, figures, GIF and the task's entry of
-    out/summary.json (its results and settings), returns (that entry, runs)."""
-    with protocol_joints(protocol):
-        return _run_task(task, protocol, quick, seeds, episodes, models, out, workers)
-
-
-def _run_task(task, protocol, quick, seeds, episodes, models, out, workers):
+    task; writes the models, figures, GIF and the task's entry of out/summary.json (its results
+    and settings), returns (that entry, runs)."""
     spec, t0 = PROTOCOLS[protocol][task], time.perf_counter()
     seeds = seeds or (QUICK["seeds"] if quick else spec["seeds"])
     offered = [m for m in MODELS if m in ("pd", "cesn") or (m in TRAINED and m in spec)
@@ -1187,9 +1170,8 @@ def _run_task(task, protocol, quick, seeds, episodes, models, out, workers):
             environment["workers"].append(run["environment"])
     summary.update(stage1=stage1, seconds=time.perf_counter() - t0, environment=environment,
                    settings=dict(
-        protocol=protocol, joints=r2d.JOINT_MODEL, seeds=seeds, cesn=cesns[0].config,
-        feedback=spec["feedback"], augment=spec["augment"], search=spec["search"], models=models,
-        **settings))
+        protocol=protocol, seeds=seeds, cesn=cesns[0].config, feedback=spec["feedback"],
+        augment=spec["augment"], search=spec["search"], models=models, **settings))
     path, everything = os.path.join(out, "summary.json"), {}
     if os.path.exists(path):   # one entry per task: running one task keeps the others'
         with open(path) as f:

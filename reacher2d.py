@@ -12,9 +12,11 @@ Conventions
 * Links: link 1 is 0.1 m long, the fingertip sits 0.11 m past the elbow. Each link is a
   capsule of radius 1 cm and mass 0.036 kg (Reacher's capsules at density 1000 kg/m^3),
   a uniform rod about its centre. There is no gravity and the links do not collide.
-* Action a in [-1, 1]^2 -> joint torques tau = GEAR * a (N m). Joint damping is viscous,
-  tau_d = -DAMPING * qdot per joint. Reacher's bare link inertias are tiny (~1e-3 kg m^2),
-  so GEAR and DAMPING are chosen so that a PD reach takes 10-35 control steps of 20 ms.
+* Joints: Gymnasium Reacher-v5's (its reacher.xml): action a in [-1, 1]^2 -> motor torques
+  GEAR * a (N m), viscous damping DAMPING * qdot and a rotor inertia ARMATURE on each hinge,
+  joint 2 limited to +-JOINT2_RANGE. The armature dwarfs the links' own inertia, so each
+  joint is nearly a damped rotor with a time constant of 1 s: a torque accelerates the arm,
+  it does not set its speed.
 * Observation (12 numbers, the DARC paper's stage-2 state):
   [cos q1, cos q2, sin q1, sin q2, q1, q2, qdot1, qdot2, target_x, target_y, tip_x, tip_y]
 * Reward: minus the fingertip-target distance (tasks shape their own rewards).
@@ -29,17 +31,13 @@ import pymunk.batch
 L1, L2 = 0.10, 0.11          # link lengths (m); L2 is elbow -> fingertip
 LINK_RADIUS = 0.01           # capsule radius (m), used for collisions
 LINK_MASS = 0.036            # kg per link
-GEAR = 0.06                  # N m of joint torque per unit action
-DAMPING = 0.01               # N m s / rad viscous joint damping
-# The joints of Gymnasium's Reacher-v5 (its reacher.xml): each hinge has an armature (rotor
-# inertia) of 1 kg m^2 and damping 1 N m s/rad, each motor a gear of 200 N m per unit action,
-# joint 2 ("joint1") is limited to +-3 rad and joint 1 ("joint0") is free; MuJoCo steps 10 ms
+# The joints of Gymnasium's Reacher-v5, as its reacher.xml names them; MuJoCo steps 10 ms
 # twice per action (DT). Beside the armature the links' own inertia (~1e-4 kg m^2) is small,
 # so each joint is nearly a damped rotor: qdd_i = GEAR a_i - DAMPING qdot_i (per unit armature).
-REACHER = dict(armature=1.0, damping=1.0, gear=200.0, joint2_range=3.0)
-LIGHT = dict(armature=0.0, damping=DAMPING, gear=GEAR, joint2_range=None)   # the bare links
-JOINTS = {"reacher": REACHER, "light": LIGHT}
-JOINT_MODEL = "reacher"      # the joints an arm gets unless told
+ARMATURE = 1.0               # kg m^2 of rotor inertia on each hinge ("armature")
+DAMPING = 1.0                # N m s / rad of viscous damping on each hinge ("damping")
+GEAR = 200.0                 # N m of motor torque per unit action ("gear")
+JOINT2_RANGE = 3.0           # rad: joint 2 ("joint1") stays within +-3, joint 1 ("joint0") is free
 DT = 0.02                    # control period (s), 50 Hz
 SUBSTEPS = 10                # pymunk steps per control step: < 1 mm from an RK4 reference
 HOME_Q = (-np.pi / 2, np.pi / 2)  # default initial joint angles (rad): tip at (0.11, -0.10)
@@ -211,11 +209,6 @@ LINK, SENSOR = 1, 2          # pymunk collision types of the links and the obsta
 ARM_SPACING = 0.5            # m between neighbouring bases: more than an arm's reach, twice
 FEW_ARMS = 4                 # up to this many arms, torques are applied body by body
 _FIELDS = pymunk.batch.BodyFields
-# Joint values from link values, (link 1, link 2) @ _LINK_TO_JOINT = (q1, q2 = link 2 - link 1),
-# and body torques from joint torques, (j1, j2) @ _JOINT_TO_LINK = (j1 - j2, j2): a joint
-# torque acts equally and oppositely on the two bodies it joins (the base is static).
-_LINK_TO_JOINT = np.array([[1.0, -1.0], [0.0, 1.0]])
-_JOINT_TO_LINK = _LINK_TO_JOINT.T
 _JOINT_TO_ANGLE = np.array([[1.0, 1.0], [0.0, 1.0]])   # (q1, q2) -> (q1, q1 + q2), link angles
 
 
@@ -239,15 +232,8 @@ class Reacher2DVec:
     so few, with the same numbers). Collisions come from a collision handler: pymunk calls it
     only when a link starts or stops touching its arm's sensor."""
 
-    def __init__(self, num_envs, obstacle=None, damping=None, dt=DT, substeps=SUBSTEPS,
-                 seed=None, render_mode=None, render_envs=(0,), joints=None):
-        joints = JOINT_MODEL if joints is None else joints
-        if joints not in JOINTS:
-            raise ValueError(f"joints must be one of {tuple(JOINTS)}, got {joints!r}")
-        self.joint_model, model = joints, JOINTS[joints]
-        damping = model["damping"] if damping is None else damping
-        self.armature, self.gear = model["armature"], model["gear"]
-        self.joint2_range = model["joint2_range"]
+    def __init__(self, num_envs, obstacle=None, damping=DAMPING, dt=DT, substeps=SUBSTEPS,
+                 seed=None, render_mode=None, render_envs=(0,)):
         if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if render_mode not in (None, "rgb_array"):
@@ -312,7 +298,7 @@ class Reacher2DVec:
         for length in (L1, L2):
             moment = pymunk.moment_for_segment(LINK_MASS, (-length / 2, 0), (length / 2, 0),
                                                LINK_RADIUS)
-            body = pymunk.Body(LINK_MASS, moment + self.armature)   # see "torques" below
+            body = pymunk.Body(LINK_MASS, moment + ARMATURE)   # see "torques" below
             body.center_of_gravity = (length / 2, 0)     # body origin = the proximal joint
             shape = pymunk.Segment(body, (0, 0), (length, 0), LINK_RADIUS)
             shape.filter, shape.collision_type = no_self_collision, LINK
@@ -330,9 +316,7 @@ class Reacher2DVec:
             joints = (pymunk.PivotJoint(self.space.static_body, upper, tuple(self.bases[i]),
                                         (0, 0)),
                       pymunk.PivotJoint(upper, fore, (L1, 0), (0, 0)))
-            if self.joint2_range is not None:
-                joints += (pymunk.RotaryLimitJoint(upper, fore, -self.joint2_range,
-                                                   self.joint2_range),)
+            joints += (pymunk.RotaryLimitJoint(upper, fore, -JOINT2_RANGE, JOINT2_RANGE),)
             for joint in joints:
                 # Correct all of a joint's positional error within each substep. pymunk's
                 # default lets ~0.6 % through per substep, and the links drift apart by cm.
@@ -349,12 +333,10 @@ class Reacher2DVec:
             self._touching[self._arm_of[link]] += change
 
     # -- torques -------------------------------------------------------------------------
-    # Light joints: a joint torque minus the joint's viscous damping, applied equally and
-    # oppositely to the two bodies it joins (the base is static).
-    # Reacher's joints: MuJoCo's armature is a rotor inertia on each joint angle q, but pymunk
-    # holds inertia per body, on the links' absolute angles theta = (q1, q1 + q2). So each
-    # link's moment carries the armature, and each link gets, against the static base, the
-    # torque that drives its absolute angle as the motors drive the joints:
+    # MuJoCo's armature is a rotor inertia on each joint angle q, but pymunk holds inertia per
+    # body, on the links' absolute angles theta = (q1, q1 + q2). So each link's moment carries
+    # the armature, and each link gets, against the static base, the torque that drives its
+    # absolute angle as the motors drive the joints:
     #     tau_link = GEAR (a1, a1 + a2) - DAMPING theta_dot,
     # then theta_dd = GEAR (a1, a1 + a2) - DAMPING theta_dot (per unit armature), and
     # q2_dd = theta2_dd - theta1_dd = GEAR a2 - DAMPING q2_dot: each joint a damped rotor, as in
@@ -366,31 +348,23 @@ class Reacher2DVec:
     # each; a few arms body by body, which costs less than those calls for one arm. Both give
     # the same numbers, bit for bit (a test checks).
     def _substeps_batched(self, a, h):
-        tau = self.gear * np.minimum(np.maximum(a, -1.0), 1.0)   # np.clip's numbers, faster
+        tau = GEAR * np.minimum(np.maximum(a, -1.0), 1.0)   # np.clip's numbers, faster
         for _ in range(self.substeps):   # pymunk clears body torques after every step
             self._omega_buf.clear()
             pymunk.batch.get_space_bodies(self.space, _FIELDS.ANGULAR_VELOCITY, self._omega_buf)
             omega = np.frombuffer(self._omega_buf.float_buf(), float)[self._rows]
-            if self.armature:
-                torque = tau @ _JOINT_TO_ANGLE - self.damping * omega
-            else:
-                torque = (tau - self.damping * (omega @ _LINK_TO_JOINT)) @ _JOINT_TO_LINK
-            self._torque[self._rows] = torque
+            self._torque[self._rows] = tau @ _JOINT_TO_ANGLE - self.damping * omega
             pymunk.batch.set_space_bodies(self.space, _FIELDS.TORQUE, self._torque_buf)
             self.space.step(h)
 
     def _substeps_one_by_one(self, a, h):
-        c, g = self.damping, self.gear
-        arms = [(links, g * min(max(a1, -1.0), 1.0), g * min(max(a2, -1.0), 1.0))
+        c = self.damping
+        arms = [(links, GEAR * min(max(a1, -1.0), 1.0), GEAR * min(max(a2, -1.0), 1.0))
                 for links, (a1, a2) in zip(self.links, a.tolist())]
         for _ in range(self.substeps):
             for (upper, fore), t1, t2 in arms:
-                w1 = upper.angular_velocity
-                if self.armature:
-                    upper.torque, fore.torque = t1 - c * w1, (t1 + t2) - c * fore.angular_velocity
-                else:
-                    j1, j2 = t1 - c * w1, t2 - c * (fore.angular_velocity - w1)
-                    upper.torque, fore.torque = j1 - j2, j2
+                upper.torque = t1 - c * upper.angular_velocity
+                fore.torque = (t1 + t2) - c * fore.angular_velocity
             self.space.step(h)
 
     # -- state ---------------------------------------------------------------------------
@@ -532,13 +506,12 @@ class Reacher2D:
     "collision". Episodes never terminate; they are truncated after max_episode_steps.
     """
 
-    def __init__(self, obstacle=None, damping=None, dt=DT, substeps=SUBSTEPS,
-                 max_episode_steps=None, seed=None, render_mode=None, joints=None):
-        self.vec = Reacher2DVec(1, obstacle, damping, dt, substeps, seed, render_mode,
-                                joints=joints)
+    def __init__(self, obstacle=None, damping=DAMPING, dt=DT, substeps=SUBSTEPS,
+                 max_episode_steps=None, seed=None, render_mode=None):
+        self.vec = Reacher2DVec(1, obstacle, damping, dt, substeps, seed, render_mode)
         self.render_mode, self.render = render_mode, self.vec.render
         self.obstacle, self.damping, self.dt = obstacle, self.vec.damping, dt
-        self.substeps, self.joint_model = substeps, self.vec.joint_model
+        self.substeps = substeps
         self.max_episode_steps = max_episode_steps
         self.observation_space = self.vec.single_observation_space
         self.action_space = self.vec.single_action_space
@@ -587,21 +560,16 @@ class Reacher2D:
 # ---------------------------------------------------------------------------------------
 # PD controller and demonstrations
 # ---------------------------------------------------------------------------------------
-# PD gains (KP, KD) per joint model, in action units per rad and per rad/s (Reacher's chosen
-# with experiments/pd_gains.py: no action at the bound, reaches in 12-34 steps).
-PD_GAINS = {"light": (4.0, 0.1), "reacher": (3.0, 0.25)}
-# Speed (rad/s) at which the PD set-point moves along its joint-space path; with an obstacle the
-# light arm's moves slower so that it stays close to the planned, collision-free path.
-REF_SPEED = 6.0
-REF_SPEED_OBSTACLE = {"light": 3.0, "reacher": 6.0}
+# PD gains, in action units per rad and per rad/s (chosen with experiments/pd_gains.py: no
+# action at the bound, reaches in 12-34 steps, every obstacle demonstration collision-free).
+KP, KD = 3.0, 0.25
+REF_SPEED = 6.0             # rad/s at which the PD set-point moves along its joint-space path
 CLEARANCE = 0.015           # m kept between the links and the obstacle when planning
 
 
-def pd_action(q, qdot, q_ref, joints=None):
-    """Joint-space PD toward q_ref, clipped to the action range: a = kp (q_ref - q) - kd qdot,
-    with the gains of PD_GAINS for the joints (default JOINT_MODEL)."""
-    kp, kd = PD_GAINS[JOINT_MODEL if joints is None else joints]
-    return np.clip(kp * (np.asarray(q_ref) - q) - kd * np.asarray(qdot), -1.0, 1.0)
+def pd_action(q, qdot, q_ref):
+    """Joint-space PD toward q_ref, clipped to the action range: a = KP (q_ref - q) - KD qdot."""
+    return np.clip(KP * (np.asarray(q_ref) - q) - KD * np.asarray(qdot), -1.0, 1.0)
 
 
 def _segment_is_free(qa, qb, obstacle, n=40):
@@ -653,7 +621,7 @@ def reference_trajectory(q0, waypoints, steps, speed=REF_SPEED, dt=DT):
     return np.stack([np.interp(s, arc, points[:, j]) for j in range(2)], axis=1)
 
 
-def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q, joints=None):
+def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q):
     """Run the PD controller to each target; return the paper's data set D (Section 4.3).
 
     targets: (n, 2) fixed targets, reached along a planned via-point path, or (n, steps, 2)
@@ -672,20 +640,19 @@ def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q, joi
         raise ValueError(f"targets must have shape (n, 2) or (n, {steps}, 2) with n >= 1, "
                          f"got {targets.shape}")
     n = len(targets)
-    env = Reacher2DVec(n, obstacle=obstacle, seed=seed, joints=joints)
+    env = Reacher2DVec(n, obstacle=obstacle, seed=seed)
     context = targets if moving else np.repeat(targets[:, None], steps, axis=1)   # (n, T, 2)
     env.reset(options={"target": context[:, 0], "q": q0})
     if moving:
         q_ref = inverse_kinematics(context)
     else:   # a planned path per target, then every arm steps together
-        speed = REF_SPEED if obstacle is None else REF_SPEED_OBSTACLE[env.joint_model]
         q_ref = np.stack([reference_trajectory(q, plan_path(q, inverse_kinematics(g), obstacle),
-                                               steps, speed) for q, g in zip(env.q, targets)])
+                                               steps, REF_SPEED) for q, g in zip(env.q, targets)])
     fb, traj, hit = np.zeros((n, steps, 4)), np.zeros((n, steps, 4)), np.zeros((n, steps), bool)
     for t in range(steps):
         env.target = context[:, t]
         fb[:, t] = np.hstack([env.q, env.qdot])
-        u = pd_action(env.q, env.qdot, q_ref[:, t], env.joint_model)
+        u = pd_action(env.q, env.qdot, q_ref[:, t])
         _, _, _, _, info = env.step(u)
         traj[:, t] = np.hstack([env.fingertip, u])
         hit[:, t] = info["collision"]

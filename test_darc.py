@@ -24,18 +24,15 @@ OBSTACLE = r2d.Obstacle((0.15, 0.05), 0.02)
 # ---------------------------------------------------------------------------------------
 def rk4_reference(env, q0, qdot0, actions, fine=200):
     """Integrate the analytic 2-link equations of motion M(q) qdd + C(q, qd) = Q with a fine
-    RK4, using the masses, inertias (armature included), gear and damping of env's arm. The
-    light joints: Q = gear a - c qd at the joints. Reacher's: the link torques
-    (gear a1 - c w1, gear (a1 + a2) - c w2) against the base, w = J qd the links' absolute
-    angular velocities, J = [[1, 0], [1, 1]], so Q = J^T (link torques)."""
+    RK4, using the masses, inertias (armature included) and damping of env's arm and
+    reacher2d's GEAR. Each link gets the torque (gear a1 - c w1, gear (a1 + a2) - c w2) against
+    the base, w = J qd the links' absolute angular velocities, J = [[1, 0], [1, 1]], so the
+    generalised force is Q = J^T (link torques)."""
     b1, b2 = env.links
     m1, m2, i1, i2 = b1.mass, b2.mass, b1.moment, b2.moment
     lc1, lc2, l1 = b1.center_of_gravity.x, b2.center_of_gravity.x, r2d.L1
-    damping, gear, jac = env.damping, env.vec.gear, np.array([[1.0, 0.0], [1.0, 1.0]])
-    if env.joint_model == "reacher":
-        force = lambda a, qd: jac.T @ (gear * (jac @ a) - damping * (jac @ qd))
-    else:
-        force = lambda a, qd: gear * a - damping * qd
+    damping, jac = env.damping, np.array([[1.0, 0.0], [1.0, 1.0]])
+    force = lambda a, qd: jac.T @ (r2d.GEAR * (jac @ a) - damping * (jac @ qd))
 
     def f(s, a):
         q2, qd1, qd2 = s[1], s[2], s[3]
@@ -60,11 +57,10 @@ def rk4_reference(env, q0, qdot0, actions, fine=200):
     return np.array(tips)
 
 
-@pytest.mark.parametrize("joints", ["light", "reacher"])
-def test_pymunk_matches_analytic_equations_of_motion(joints):
+def test_pymunk_matches_analytic_equations_of_motion():
     target = (-0.05, 0.15)
-    actions = r2d.collect_demonstrations([target], 50, joints=joints)[0]["trajectory"][:, 2:]
-    env = r2d.Reacher2D(joints=joints)
+    actions = r2d.collect_demonstrations([target], 50)[0]["trajectory"][:, 2:]
+    env = r2d.Reacher2D()
     env.reset(options={"target": target})
     tips = np.array([env.step(a)[0][10:] for a in actions])
     ref = rk4_reference(env, np.array(r2d.HOME_Q), np.zeros(2), actions)
@@ -80,10 +76,9 @@ def _energy_and_momentum(env):
     return ke, lz
 
 
-@pytest.mark.parametrize("joints, qdot", [("light", (2.0, -3.0)), ("reacher", (2.0, -1.0))])
-def test_energy_and_momentum_conserved_without_damping_or_torque(joints, qdot):
-    env = r2d.Reacher2D(damping=0.0, joints=joints)
-    env.reset(options={"q": (0.3, 1.2), "qdot": qdot})    # joint 2 stays off its limit
+def test_energy_and_momentum_conserved_without_damping_or_torque():
+    env = r2d.Reacher2D(damping=0.0)
+    env.reset(options={"q": (0.3, 1.2), "qdot": (2.0, -1.0)})    # joint 2 stays off its limit
     ke0, l0 = _energy_and_momentum(env)
     for _ in range(100):
         env.step(np.zeros(2))
@@ -92,9 +87,8 @@ def test_energy_and_momentum_conserved_without_damping_or_torque(joints, qdot):
     assert abs(lz - l0) / abs(l0) < 0.01
 
 
-@pytest.mark.parametrize("joints", ["light", "reacher"])
-def test_joint_constraints_hold_and_long_runs_stay_finite(joints):
-    env, rng = r2d.Reacher2D(seed=0, joints=joints), np.random.default_rng(0)
+def test_joint_constraints_hold_and_long_runs_stay_finite():
+    env, rng = r2d.Reacher2D(seed=0), np.random.default_rng(0)
     env.reset(seed=0)
     for _ in range(1000):
         env.step(rng.uniform(-1, 1, 2))
@@ -104,16 +98,16 @@ def test_joint_constraints_hold_and_long_runs_stay_finite(joints):
     for a in actions:
         obs = env.step(a)[0]
         top = max(top, abs(obs[6]), abs(obs[7]))
-    # No blow-up: a damped joint's speed stays near gear / damping, the full torque's terminal
-    # speed (light: 6 rad/s, Reacher's: 200 rad/s; the links' coupling adds some).
-    assert np.all(np.isfinite(obs)) and top < 2 * env.vec.gear / env.damping
+    # No blow-up: a damped joint's speed stays under gear / damping, the full torque's terminal
+    # speed (200 rad/s; random torques reach about 50).
+    assert np.all(np.isfinite(obs)) and top < r2d.GEAR / env.damping
     assert np.linalg.norm(env.fingertip - r2d.forward_kinematics(env.q)) < 0.001
 
 
 def rotor(q0, qdot0, actions, dt=r2d.DT):
     """Reacher's joints as ideal damped rotors, qdd = gear a - damping qdot per unit armature,
     in closed form over each control step (the action held): the joint angles after each."""
-    gear, damping = r2d.REACHER["gear"], r2d.REACHER["damping"]
+    gear, damping = r2d.GEAR, r2d.DAMPING
     q, qdot, out = np.array(q0, float), np.array(qdot0, float), []
     for a in np.clip(actions, -1, 1):
         v, decay = gear * a / damping, np.exp(-damping * dt)     # v: the terminal speed
@@ -127,15 +121,15 @@ def test_reacher_joints_are_damped_rotors():
     rng, worst = np.random.default_rng(0), 0.0
     for _ in range(10):
         actions = rng.uniform(-0.2, 0.2, (50, 2))
-        env = r2d.Reacher2D(joints="reacher")
+        env = r2d.Reacher2D()
         env.reset(seed=0)
         q = np.array([env.step(a)[0][4:6] for a in actions])
-        assert np.abs(q[:, 1]).max() < r2d.REACHER["joint2_range"]   # off the limit
+        assert np.abs(q[:, 1]).max() < r2d.JOINT2_RANGE   # off the limit
         worst = max(worst, np.abs(q - rotor(r2d.HOME_Q, (0, 0), actions)).max())
     assert worst < 1e-2, worst
     # Reacher's figures from the home pose, a = (0.1, 0) held 25 steps: q1 turns 2.13 rad and
     # is still speeding up at 7.9 rad/s.
-    env = r2d.Reacher2D(joints="reacher")
+    env = r2d.Reacher2D()
     env.reset(seed=0)
     for _ in range(25):
         env.step((0.1, 0.0))
@@ -143,9 +137,9 @@ def test_reacher_joints_are_damped_rotors():
 
 
 def test_reacher_joint2_stops_at_its_limit_under_full_torque():
-    limit = r2d.REACHER["joint2_range"]
+    limit = r2d.JOINT2_RANGE
     for sign in (1.0, -1.0):
-        env = r2d.Reacher2D(joints="reacher")
+        env = r2d.Reacher2D()
         env.reset(options={"q": (0.0, 0.0)})
         q2 = [env.step((0.0, sign))[0][5] for _ in range(100)]
         assert np.max(np.abs(q2)) < limit + 0.05 and abs(q2[-1] - sign * limit) < 0.01
@@ -164,21 +158,18 @@ def test_positive_torque_turns_joints_counter_clockwise():
         assert env.q[joint] > q0[joint] + 0.01
 
 
-@pytest.mark.parametrize("joints", ["light", "reacher"])
-def test_pd_controller_reaches_random_targets(joints):
+def test_pd_controller_reaches_random_targets():
     targets = r2d.random_targets(200, np.random.default_rng(1), 0.02, 0.20)
-    demos = r2d.collect_demonstrations(targets, 50, joints=joints)
+    demos = r2d.collect_demonstrations(targets, 50)
     err = np.linalg.norm(np.array([d["trajectory"][-1, :2] for d in demos]) - targets, axis=1)
     assert np.mean(err < 0.01) >= 0.99
-    if joints == "reacher":    # the gains chosen for Reacher's joints never saturate
-        assert np.abs(np.concatenate([d["trajectory"][:, 2:] for d in demos])).max() < 1.0
+    assert np.abs(np.concatenate([d["trajectory"][:, 2:] for d in demos])).max() < 1.0   # no bound
     d = demos[0]
     assert d["context"].shape == (50, 2) and d["trajectory"].shape == (50, 4)
     assert d["feedback"].shape == (50, 4)
 
 
-@pytest.mark.parametrize("joints", ["light", "reacher"])
-def test_pd_demonstrations_go_around_the_obstacle(joints):
+def test_pd_demonstrations_go_around_the_obstacle():
     rng = np.random.default_rng(2)
     targets = r2d.random_targets(600, rng, 0.03, 0.20)
     targets = targets[targets[:, 1] > -0.05]
@@ -189,7 +180,7 @@ def test_pd_demonstrations_go_around_the_obstacle(joints):
     blocked = [len(r2d.plan_path(r2d.HOME_Q, g, OBSTACLE)) > 1
                for g in r2d.inverse_kinematics(targets)]
     assert np.mean(blocked) > 0.2      # the obstacle really is in the way of many reaches
-    demos = r2d.collect_demonstrations(targets, 100, obstacle=OBSTACLE, joints=joints)
+    demos = r2d.collect_demonstrations(targets, 100, obstacle=OBSTACLE)
     err = np.linalg.norm(np.array([d["trajectory"][-1, :2] for d in demos]) - targets, axis=1)
     assert np.mean(err < 0.01) >= 0.99
     assert sum(int(d["collisions"].sum()) for d in demos) == 0
@@ -250,26 +241,25 @@ def test_out_of_range_actions_are_clipped():
     assert np.array_equal(final([5.0, -7.0]), final([1.0, -1.0]))
 
 
-@pytest.mark.parametrize("joints", ["light", "reacher"])
-def test_vector_env_matches_single_arms_step_for_step(joints):
+def test_vector_env_matches_single_arms_step_for_step():
     # 8 arms in one space beside 8 one-arm envs, from random states, random torques, obstacle.
     rng = np.random.default_rng(6)
     q, qdot = rng.uniform(-np.pi, np.pi, (8, 2)), rng.uniform(-3, 3, (8, 2))
-    if joints == "reacher":
-        q[:, 1], qdot = np.clip(q[:, 1], -2.0, 2.0), 0.3 * qdot
-    vec = r2d.Reacher2DVec(8, obstacle=OBSTACLE, joints=joints)
+    q[:, 1], qdot = np.clip(q[:, 1], -2.0, 2.0), 0.3 * qdot
+    vec = r2d.Reacher2DVec(8, obstacle=OBSTACLE)
     obs, info = vec.reset(options={"q": q, "qdot": qdot, "target": np.zeros((8, 2))})
     assert obs.shape == (8, r2d.OBS_DIM) and vec.single_observation_space.shape == (r2d.OBS_DIM,)
     assert vec.single_action_space.shape == (r2d.ACT_DIM,) and vec.num_envs == 8
-    arms = [r2d.Reacher2D(obstacle=OBSTACLE, joints=joints) for _ in range(8)]
+    arms = [r2d.Reacher2D(obstacle=OBSTACLE) for _ in range(8)]
     for arm, qi, qdi in zip(arms, q, qdot):
         arm.reset(options={"q": qi, "qdot": qdi, "target": (0.0, 0.0)})
-    hits, scale = 0, 0.05 if joints == "reacher" else 1.0    # Reacher's arm spins fast
+    hits = 0
     for _ in range(500):
-        a = scale * rng.uniform(-1.2, 1.2, (8, 2))
-        if joints == "reacher":   # keep joint 2 off its limit, whose hard stop amplifies the
-            a[:, 1] -= 0.01 * vec.q[:, 1]     # rounding of positions kept 0.5 m apart
-            a[:, 0] -= 0.005 * vec.qdot[:, 0]
+        a = 0.05 * rng.uniform(-1.2, 1.2, (8, 2))     # gentle: Reacher's arm spins fast
+        # Keep joint 2 off its limit, whose hard stop amplifies the rounding of positions kept
+        # 0.5 m apart.
+        a[:, 1] -= 0.01 * vec.q[:, 1]
+        a[:, 0] -= 0.005 * vec.qdot[:, 0]
         obs, reward, term, trunc, info = vec.step(a)
         flags = [arm.step(ai)[4]["collision"] for arm, ai in zip(arms, a)]
         tips = np.array([arm.fingertip for arm in arms])
@@ -304,17 +294,15 @@ def test_reset_with_a_seed_replays_a_fresh_env_bit_for_bit():
     assert np.array_equal(first[20:, 12:24], after)
 
 
-@pytest.mark.parametrize("joints", ["light", "reacher"])
-def test_few_arms_body_by_body_give_the_batched_numbers_bit_for_bit(monkeypatch, joints):
+def test_few_arms_body_by_body_give_the_batched_numbers_bit_for_bit(monkeypatch):
     rng = np.random.default_rng(4)
     q, actions = rng.uniform(-np.pi, np.pi, (3, 2)), rng.uniform(-1.2, 1.2, (200, 3, 2))
     q[:, 1] = np.clip(q[:, 1], -2.9, 2.9)
-    if joints == "reacher":      # Reacher's arm at full torque spins fast: gentler torques
-        actions *= 0.05
+    actions *= 0.05      # Reacher's arm at full torque spins fast: gentler torques
     runs = []
     for few in (r2d.FEW_ARMS, 0):           # 3 arms body by body, then through pymunk.batch
         monkeypatch.setattr(r2d, "FEW_ARMS", few)
-        vec = r2d.Reacher2DVec(3, obstacle=OBSTACLE, joints=joints)
+        vec = r2d.Reacher2DVec(3, obstacle=OBSTACLE)
         vec.reset(options={"q": q, "target": (0.1, 0.1)})
         runs.append([np.hstack([o.ravel(), i["collision"]]) for o, _, _, _, i in
                      (vec.step(a) for a in actions)])
@@ -552,19 +540,16 @@ def test_rewards_to_go_and_normalised_monte_carlo_returns_by_hand():
     assert np.allclose(adv, ret - val)
 
 
-# ours' PPO settings on short runs, as the code before the references' options gave them
-# (pinned numeric paths): updates, the sums of the actor's, the critic's and the log std's
-# parameters, and the sum of the mean returns.
+# ours' PPO settings on short runs, as the code of the committed `python darc.py` run trains
+# them on Reacher's joints (pinned numeric paths): updates, the sums of the actor's, the
+# critic's and the log std's parameters, and the sum of the mean returns.
 OURS_TRAINING = {
-    "short": [3, 5.205167462894685, -10.367035965106211, -3.2245610171573453,
-              -24.057071173661544],
-    "long": [4, 6.445792950551423, -8.445953657978887, -3.9768789504837674, -12.697295604551147],
-    "track": [3, 6.889848444555069, -8.248776166651016, -6.011882526998249,
-              -23.899919340052644],
-    "k1": [3, 6.7741083925732815, -9.112248600810538, -0.9834129273214657, 0]}
+    "short": [3, 4.477822848123414, -12.725125171105976, -3.054346918406411, -25.8979110192972],
+    "long": [4, 6.5884726781388245, -9.641045431860933, -4.003743900531655, -59.782514773698395],
+    "track": [3, 6.800118094077924, -8.51585459536864, -6.003864272835592, -26.088714292330888],
+    "k1": [3, 6.793051291006538, -8.535518338075903, -0.9809301676983178, 0]}
 OURS_SCRIPT = """
-import json, darc, reacher2d
-reacher2d.JOINT_MODEL = "light"    # the arm these numbers were measured on
+import json, darc
 cesn, out = darc.fit_task_cesn("reach", n_reservoir=60), {}
 for name, task, episodes in (("short", "reach", 400), ("long", "obstacle", 60),
                              ("track", "reach", 400), ("k1", "reach", 20)):
@@ -580,7 +565,7 @@ print(json.dumps(out))
 
 
 @pytest.mark.skipif(not darc.pins_apply(), reason="the pinned paths need an x86-64 CPU with AVX2")
-def test_ours_ppo_settings_train_bit_for_bit_as_before():
+def test_ours_ppo_settings_train_bit_for_bit_as_committed():
     run = subprocess.run([sys.executable, "-c", OURS_SCRIPT], cwd=HERE, capture_output=True,
                          text=True, timeout=120, env={**os.environ, **darc.NUMERIC_PINS})
     assert run.returncode == 0, run.stderr[-2000:]
@@ -1010,13 +995,11 @@ def test_focus_draws_unsolved_goals_more_and_tracks_success():
 def test_load_trained_reproduces_the_committed_reaching_success(tmp_path):
     # Evaluated as in the run: a fresh process whose BLAS has one thread, like each worker.
     for results in ("results", os.path.join("results", "paper")):
-        code = """if True:
-            import numpy as np, darc, sys
-            t, goals = darc.load_trained('reach', sys.argv[1]), darc.target_sets('reach')['test']
-            with darc.protocol_joints(t['protocol']):
-                print(sum(int(np.sum(darc.evaluate(a.act, 'reach', goals, cesn=c,
-                      env_kw=t['env']['darc'])['final_distance'] < darc.SUCCESS_RADIUS))
-                      for a, c in zip(t['darc'], t['cesn'])))"""
+        code = ("import json, numpy as np, darc, sys; t = darc.load_trained('reach', sys.argv[1]); "
+                "goals = darc.target_sets('reach')['test']; "
+                "print(sum(int(np.sum(darc.evaluate(a.act, 'reach', goals, cesn=c, "
+                "env_kw=t['env']['darc'])['final_distance'] < darc.SUCCESS_RADIUS)) "
+                "for a, c in zip(t['darc'], t['cesn'])))")
         one = {name: "1" for name in darc.BLAS_THREADS}
         run = subprocess.run([sys.executable, "-c", code, results], cwd=HERE,
                              capture_output=True, text=True, env={**os.environ, **one},

@@ -4,7 +4,7 @@ training and test targets, the CESN alone (seed 0) on the obstacle task and on t
 cross-entropy search over three offsets held for the circle's first 6 decisions (the CESN alone
 after them). Errors are the mean radial error of the first 30 steps and of the 270 after.
 
-    python experiments/circle_approach.py [SPEED ...]     (rad/s; default 3 4.5 6, 3 the project's)"""
+    python experiments/circle_approach.py [SPEED ...]     (rad/s; default 3 4.5 6, 6 the project's)"""
 import os
 import sys
 
@@ -41,7 +41,7 @@ if __name__ == "__main__":
           "| CESN alone circle: mean, first 30, after (mm) | search over the approach (mm) |")
     print("| --- | --- | --- | --- | --- | --- |")
     for speed in map(float, sys.argv[1:] or (3, 4.5, 6)):
-        r2d.REF_SPEED_OBSTACLE[r2d.JOINT_MODEL] = speed   # read by collect_demonstrations
+        r2d.REF_SPEED = speed   # read by collect_demonstrations
         pd = {n: darc.evaluate_pd("obstacle", sets[n]) for n in ("train", "test")}
         pd_cells = [f"{np.sum(p['final_distance'] < 0.01)}/{len(p['final_distance'])}, "
                     f"{p['collision_steps'].sum()}" for p in pd.values()]

@@ -1,8 +1,8 @@
-"""The PD controller's demonstrations on an arm's joints, for a few gains: every task's training
-and test targets (darc.target_sets), reached from the home pose in the task's steps.
+"""The PD controller's demonstrations for a few gains: every task's training and test targets
+(darc.target_sets), reached from the home pose in the task's steps.
 
-    python experiments/pd_gains.py JOINTS [KP,KD ...] [--speed RAD_S]
-    (JOINTS: reacher2d.JOINTS' names; --speed: the set-point's speed with the obstacle)
+    python experiments/pd_gains.py [KP,KD ...] [--speed RAD_S]
+    (default: reacher2d's KP, KD; --speed: the set-point's speed, default reacher2d.REF_SPEED)
 
 Per gains and target set: targets within 1 cm at the end, the steps to get there for good
 (median, max), collision steps, the largest |action|, the share of actions at the bound, and
@@ -36,16 +36,12 @@ if __name__ == "__main__":
     args = sys.argv[1:]
     if "--speed" in args:
         i = args.index("--speed")
-        speed = float(args[i + 1])
+        r2d.REF_SPEED = float(args[i + 1])     # read by collect_demonstrations
         del args[i:i + 2]
-    joints, gains = args[0], [tuple(map(float, g.split(","))) for g in args[1:]]
-    if "speed" in locals():
-        r2d.REF_SPEED_OBSTACLE[joints] = speed
-    r2d.JOINT_MODEL = joints
-    for kp, kd in gains or [r2d.PD_GAINS[joints]]:
-        r2d.PD_GAINS[joints] = (kp, kd)
-        print(f"## {joints}, KP {kp}, KD {kd}, obstacle set-point "
-              f"{r2d.REF_SPEED_OBSTACLE[joints]} rad/s")
+    gains = [tuple(map(float, g.split(","))) for g in args] or [(r2d.KP, r2d.KD)]
+    for kp, kd in gains:
+        r2d.KP, r2d.KD = kp, kd                # read by pd_action
+        print(f"## KP {kp}, KD {kd}, set-point {r2d.REF_SPEED} rad/s")
         for task in ("reach", "obstacle"):
             sets, spec = darc.target_sets(task), darc.TASKS[task]
             for name in ("train", "test", "heldout"):

@@ -32,7 +32,7 @@ def mujoco_angles(env, actions):
 
 
 def pymunk_angles(actions):
-    arm = r2d.Reacher2D(joints="reacher")
+    arm = r2d.Reacher2D()
     arm.reset(options={"q": r2d.HOME_Q})
     return np.array([arm.step(a)[0][4:8] for a in actions])
 
@@ -45,7 +45,7 @@ if __name__ == "__main__":
         for _ in range(trials):
             actions = rng.uniform(-scale, scale, (50, 2))
             mj, pm = mujoco_angles(env, actions), pymunk_angles(actions)
-            if np.abs(mj[:, 1]).max() > r2d.REACHER["joint2_range"] - 0.1:
+            if np.abs(mj[:, 1]).max() > r2d.JOINT2_RANGE - 0.1:
                 continue
             worst, used = max(worst, np.abs(mj[:, :2] - pm[:, :2]).max()), used + 1
         print(f"random torques in +-{scale}, 50 steps, {used} trials off the limit: "

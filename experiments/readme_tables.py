@@ -46,7 +46,7 @@ def tight_bound(rows, protocol, task):
     """The tight search's entry in summary.json's format (success, n, held-out), summed over
     the seeds it ran for, with the protocol's CESN size (None if it has not run)."""
     cesn = darc.cesn_config(protocol, task)
-    own = (protocol, task, cesn["n_reservoir"], cesn["ridge"], darc.PROTOCOLS[protocol]["joints"])
+    own = (protocol, task, cesn["n_reservoir"], cesn["ridge"], search_bound.JOINTS)
     mine = [r for r in map(search_bound.with_defaults, rows)
             if (r["protocol"], r["task"], r["n_reservoir"], r["ridge"], r["joints"]) == own
             and (r["cesn"], r["action"]) == ({}, "offset")

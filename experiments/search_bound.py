@@ -4,7 +4,7 @@ test and held-out sets that darc.search_contexts brings within 1 cm with no coll
 Appends one JSON line per seed, set and strength to LOG and prints the table of LOG.
 
     python experiments/search_bound.py PROTOCOL TASK LOG [--seeds N]
-        [--strength PHASES,POPULATION,ITERATIONS ...] [--joints J] [--cesn JSON]
+        [--strength PHASES,POPULATION,ITERATIONS ...] [--cesn JSON]
         [--action offset|context]"""
 import argparse
 import json
@@ -16,11 +16,10 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 import darc  # noqa: E402  (the project's root, one folder up)
-import reacher2d as r2d  # noqa: E402
+from sweep_stage2 import JOINTS  # noqa: E402  (beside this script)
 
 
-def job(protocol, task, seed, part, phases, population, iterations, joints, cesn_kw, action):
-    r2d.JOINT_MODEL = joints
+def job(protocol, task, seed, part, phases, population, iterations, cesn_kw, action):
     t0 = time.perf_counter()
     cesn = darc.protocol_cesn(protocol, task, seed, **cesn_kw)
     found = darc.search_contexts(task, darc.target_sets(task)[part], cesn, phases=phases,
@@ -29,7 +28,7 @@ def job(protocol, task, seed, part, phases, population, iterations, joints, cesn
     ok = (found["final_distance"] < darc.SUCCESS_RADIUS) & (found["collision_steps"] == 0)
     return {"protocol": protocol, "task": task, "seed": seed, "n_reservoir": cesn.n_reservoir,
             "ridge": cesn.config["ridge"], "cesn": cesn_kw, "action": action,
-            "set": part, "phases": phases, "joints": joints,
+            "set": part, "phases": phases, "joints": JOINTS,
             "population": population, "iterations": iterations, "success": int(ok.sum()),
             "n": len(ok), "seconds": round(time.perf_counter() - t0, 1)}
 
@@ -72,8 +71,6 @@ if __name__ == "__main__":
     parser.add_argument("--seeds", type=int, default=None, help="default: the protocol's")
     parser.add_argument("--strength", nargs="+", default=["4,16,10"],
                         help="PHASES,POPULATION,ITERATIONS (default 4,16,10, the run's)")
-    parser.add_argument("--joints", default=r2d.JOINT_MODEL, choices=tuple(r2d.JOINTS),
-                        help="reacher2d's joint model")
     parser.add_argument("--cesn", type=json.loads, default={},
                         help='changes to the protocol\'s CESN settings, as JSON: \'{"leak": 0.2}\'')
     parser.add_argument("--action", default="offset", choices=("offset", "context"),
@@ -82,7 +79,7 @@ if __name__ == "__main__":
     darc.pin_numeric_paths()
     seeds = args.seeds or darc.PROTOCOLS[args.protocol][args.task]["seeds"]
     strengths = [tuple(int(v) for v in s.split(",")) for s in args.strength]
-    jobs = [(args.protocol, args.task, seed, part, *st, args.joints, args.cesn, args.action)
+    jobs = [(args.protocol, args.task, seed, part, *st, args.cesn, args.action)
             for st in strengths for seed in range(seeds) for part in ("test", "heldout")]
     with darc.worker_pool(2) as pool:
         for out in pool.imap_unordered(run_job, jobs):      # logged as each search ends

@@ -3,17 +3,16 @@ per seed (as `python darc.py` fits them), and run the CESN alone on the task's t
 interpolated, test and held-out targets; append each seed's successes within 1 cm (and
 collision steps) to a JSON-lines log, then print the log's table for the configs asked for.
 
-    python experiments/sweep_stage1.py TASK LOG CONFIG [CONFIG ...] [--seeds N] [--joints J]
+    python experiments/sweep_stage1.py TASK LOG CONFIG [CONFIG ...] [--seeds N]
 
-A config is a protocol's CESN with changes (CONFIGS); --joints names reacher2d's joint model."""
+A config is a protocol's CESN with changes (CONFIGS)."""
 import argparse
 import os
 import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 import darc  # noqa: E402  (the project's root, one folder up)
-import reacher2d as r2d  # noqa: E402
-from sweep_stage2 import run_logged  # noqa: E402  (beside this script)
+from sweep_stage2 import JOINTS, run_logged  # noqa: E402  (beside this script)
 
 SETS = ("train", "interp", "test", "heldout")
 # name: protocol, and what changes: CESN settings (cesn), its inputs (feedback) or augmentation.
@@ -53,14 +52,13 @@ CONFIGS = {
 }
 
 
-def job(task, name, seed, joints):
-    r2d.JOINT_MODEL = joints
+def job(task, name, seed):
     c, sets = CONFIGS[name], darc.target_sets(task)
     spec = darc.PROTOCOLS[c["protocol"]][task]
     cesn = darc.fit_task_cesn(task, seed, feedback=c.get("feedback", spec["feedback"]),
                               augment=c.get("augment", spec["augment"]),
                               **darc.cesn_config(c["protocol"], **c.get("cesn", {})))
-    out = {"task": task, "config": name, "seed": seed, "joints": joints}
+    out = {"task": task, "config": name, "seed": seed, "joints": JOINTS}
     for s in SETS:
         result = darc.evaluate(None, task, sets[s], cesn=cesn)
         out[s] = darc.test_score(task, result)
@@ -72,13 +70,13 @@ def run_job(args):     # imap_unordered passes one argument
     return job(*args)
 
 
-def table(task, rows, names, joints):
+def table(task, rows, names):
     """One markdown row per config: each set's successes summed over the seeds (per seed), and
     the test and held-out collision steps."""
     out = []
     for name in names:
         mine = sorted((r for r in rows if r["config"] == name and r["task"] == task
-                       and r["joints"] == joints), key=lambda r: r["seed"])
+                       and r.get("joints", "light") == JOINTS), key=lambda r: r["seed"])
         if not mine:
             continue
         cells = [f"{sum(r[s] for r in mine)} ({', '.join(str(r[s]) for r in mine)})"
@@ -94,8 +92,7 @@ if __name__ == "__main__":
     parser.add_argument("log")
     parser.add_argument("configs", nargs="+", choices=tuple(CONFIGS))
     parser.add_argument("--seeds", type=int, default=4)
-    parser.add_argument("--joints", default=r2d.JOINT_MODEL, choices=tuple(r2d.JOINTS))
     args = parser.parse_args()
     darc.pin_numeric_paths()
-    jobs = [(args.task, name, s, args.joints) for name in args.configs for s in range(args.seeds)]
-    print(table(args.task, run_logged(run_job, jobs, args.log), args.configs, args.joints))
+    jobs = [(args.task, name, s) for name in args.configs for s in range(args.seeds)]
+    print(table(args.task, run_logged(run_job, jobs, args.log), args.configs))

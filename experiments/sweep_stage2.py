@@ -15,7 +15,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 import darc  # noqa: E402  (the project's root, one folder up)
-import reacher2d as r2d  # noqa: E402
+
+JOINTS = "reacher"   # what a logged row's "joints" says: Reacher-v5's (older rows: "light")
 
 # The paper's PPO numbers (darc.PPO_CONFIGS["ppo_pytorch"]) completed by Spinning Up's PPO
 # (spinup/algos/pytorch/ppo) instead: 64 x 64 tanh, gamma 0.99, GAE lambda 0.97, a learned log
@@ -108,8 +109,7 @@ CONFIGS = {
 }
 
 
-def job(task, name, seed, joints):
-    r2d.JOINT_MODEL = joints
+def job(task, name, seed):
     c = CONFIGS[name]
     cesn = (darc.protocol_cesn(c["protocol"], task, seed, **c.get("cesn", {}))
             if c["model"] == "darc" else None)
@@ -119,7 +119,7 @@ def job(task, name, seed, joints):
                          episodes=episodes, env_kw=c.get("env"), ppo_kw=c.get("ppo"),
                          ppo_settings=c.get("ppo_settings"))
     s = darc.summarize(task, [run])[c["model"]]
-    out = {"task": task, "config": name, "seed": seed, "joints": joints,
+    out = {"task": task, "config": name, "seed": seed, "joints": JOINTS,
            "episodes": run["episodes"],
            "seconds": round(run["seconds"], 1), "test_collision_steps": s["collision_steps"],
            "final_std": run["history"]["std"][-1],
@@ -159,7 +159,8 @@ def table(task, rows, names):
     and, where logged, the policies' final std (each seed's)."""
     out = []
     for name in names:
-        mine = [r for r in rows if r["config"] == name and r["task"] == task]
+        mine = [r for r in rows if r["config"] == name and r["task"] == task
+                and r.get("joints", "light") == JOINTS]
         if not mine:
             continue
         if task == "circle":
@@ -181,9 +182,7 @@ if __name__ == "__main__":
     parser.add_argument("log")
     parser.add_argument("configs", nargs="+", choices=tuple(CONFIGS))
     parser.add_argument("--seeds", type=int, default=4)
-    parser.add_argument("--joints", default=r2d.JOINT_MODEL, choices=tuple(r2d.JOINTS),
-                        help="reacher2d's joint model")
     args = parser.parse_args()
     darc.pin_numeric_paths()
-    jobs = [(args.task, name, s, args.joints) for name in args.configs for s in range(args.seeds)]
+    jobs = [(args.task, name, s) for name in args.configs for s in range(args.seeds)]
     print(table(args.task, run_logged(run_job, jobs, args.log), args.configs))
