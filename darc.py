@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-import ppo_numpy as ppo
+import ppo_numpy
 import reacher2d as r2d
 
 
@@ -35,7 +35,8 @@ class CESN:
     and the bias W_b (a constant input, which Eq. 1 leaves out) are uniform in [-scale, scale].
     Context and feedback enter normalised to [-1, 1] over the demonstrations' ranges (like the
     paper's Appendix table), so the scales are comparable. The state is (batch, N): a step is one
-    matrix product for all episodes. `alpha` is the leak rate."""
+    matrix product for all episodes. Eq. 2's alpha, the leak rate, is `leak` here (alpha
+    names a reward weight in Eq. 5)."""
 
     def __init__(self, n_context, n_feedback, n_output, n_input=0, n_reservoir=300,
                  spectral_radius=0.5, leak=1.0, context_scale=1.0, feedback_scale=1.0,
@@ -56,7 +57,7 @@ class CESN:
         self.W_u = rng.uniform(-input_scale, input_scale, (n_reservoir, n_input))
         self.W_b = rng.uniform(-bias_scale, bias_scale, n_reservoir)
         self.n_output, self.W_out = int(n_output), None
-        self.alpha, self.ridge = float(leak), float(ridge)
+        self.leak, self.ridge = float(leak), float(ridge)
         # Affine maps of context and feedback to [-1, 1], set by fit().
         self.c_center, self.c_half = np.zeros(n_context), np.ones(n_context)
         self.f_center, self.f_half = np.zeros(n_feedback), np.ones(n_feedback)
@@ -95,8 +96,8 @@ class CESN:
 
     def _advance(self, drive):
         """Eq. 1-2 given the inputs' drive:
-        x(t) = (1 - alpha) x(t-1) + alpha tanh(W_x x(t-1) + drive)."""
-        self.x = (1 - self.alpha) * self.x + self.alpha * np.tanh(self.x @ self.W_x.T + drive)
+        x(t) = (1 - leak) x(t-1) + leak tanh(W_x x(t-1) + drive)."""
+        self.x = (1 - self.leak) * self.x + self.leak * np.tanh(self.x @ self.W_x.T + drive)
         return self.x
 
     def update(self, c, f=None, u=None):
@@ -223,38 +224,41 @@ class CESN:
 # ---------------------------------------------------------------------------------------
 OBSTACLE = r2d.Obstacle((0.15, 0.05), 0.02)
 # Per task: steps per episode T, decision period k and the reward weights of Table 3, named by
-# what they weigh: alpha_d r_d + beta_s r_s (running), c - gamma_L L or c - eta_p p_e (terminal).
+# what they weigh: alpha_d r_d + beta_s r_s (running), bonus - gamma_L L or bonus - eta_p p_e
+# (terminal; the paper calls the bonus c, here the context's letter).
 TASKS = {
-    "reach":    dict(steps=50, k=25, alpha_d=-1.0, beta_s=2.0, gamma_L=100.0, c=100.0,
+    "reach":    dict(steps=50, k=25, alpha_d=-1.0, beta_s=2.0, gamma_L=100.0, bonus=100.0,
                      eta_p=None, obstacle=None),
-    "obstacle": dict(steps=100, k=5, alpha_d=-0.5, beta_s=1.0, gamma_L=100.0, c=100.0,
+    "obstacle": dict(steps=100, k=5, alpha_d=-0.5, beta_s=1.0, gamma_L=100.0, bonus=100.0,
                      eta_p=None, obstacle=OBSTACLE),
-    "circle":   dict(steps=300, k=5, alpha_d=-0.01, beta_s=0.01, gamma_L=None, c=10.0,
+    "circle":   dict(steps=300, k=5, alpha_d=-0.01, beta_s=0.01, gamma_L=None, bonus=10.0,
                      eta_p=100.0, obstacle=OBSTACLE),
 }
 STAY_RADIUS, SUCCESS_RADIUS, COLLISION_PENALTY = 0.005, 0.01, -10.0
 # What DARC's action a in [-1, 1]^2 means (TaskEnv's `action`):
-#   "context": the context itself, c = REACH a: the paper's, on a box that holds every target
-#              the arm can reach (0.21 m either side of the base);
-#   "offset":  c = target + OFFSET_RANGE a, so a = 0 is the CESN alone;
-#   "delta":   a changes the offset, o <- clip(o + delta a, -1, 1) from o = 0, c = target +
-#              OFFSET_RANGE o, with o in the observation.
-ACTIONS = ("context", "offset", "delta")
-REACH, OFFSET_RANGE = r2d.L1 + r2d.L2, 0.2      # m
+#   "context":   the context itself, c = ARM_REACH a: the paper's, on a box that holds every
+#                target the arm can reach (0.21 m either side of the base);
+#   "offset":    c = target + OFFSET_RANGE o with the offset o = a, so a = 0 is the CESN alone;
+#   "increment": a changes the offset by a step of delta, o <- clip(o + delta a, -1, 1) from
+#                o = 0, c = target + OFFSET_RANGE o, with o in the observation.
+ACTIONS = ("context", "offset", "increment")
+ARM_REACH, OFFSET_RANGE = r2d.L1 + r2d.L2, 0.2      # m
 
 
 def running_reward(task, distance, collision):
-    """Eq. 5: R_run = alpha r_d + beta r_s + r_o (r_s = 1 within 5 mm, r_o = -10 in collision)."""
+    """Eq. 5: R_run = alpha_d r_d + beta_s r_s + r_o (r_s = 1 within 5 mm, r_o = -10 in
+    collision)."""
     return (task["alpha_d"] * distance + task["beta_s"] * (distance < STAY_RADIUS)
             + COLLISION_PENALTY * collision)
 
 
 def terminal_reward(task, final_distance, path_length, mean_error):
-    """Reaching: c - gamma L if the final distance is under 1 cm (else 0); tracking: c - eta p_e."""
+    """Reaching: bonus - gamma_L L if the final distance is under 1 cm (else 0); tracking:
+    bonus - eta_p p_e."""
     if task["eta_p"] is not None:
-        return task["c"] - task["eta_p"] * mean_error
-    return np.where(final_distance < SUCCESS_RADIUS, task["c"] - task["gamma_L"] * path_length,
-                    0.0)
+        return task["bonus"] - task["eta_p"] * mean_error
+    reached = final_distance < SUCCESS_RADIUS
+    return np.where(reached, task["bonus"] - task["gamma_L"] * path_length, 0.0)
 
 
 class TaskEnv:
@@ -264,8 +268,8 @@ class TaskEnv:
     (ACTIONS), held for k control steps while the CESN drives the arm with its torque outputs.
     Without one (the PPO baseline) the action is the torque, held for k steps. The observation
     is the paper's state [cos q, sin q, q, qdot, p_target, p_tip] (reacher2d's order), plus the
-    offset for "delta" and the share of the episode left (time_left). A decision's reward is
-    the task's reward summed over its k steps. Episodes end at the task's horizon (terminated:
+    offset for "increment" and the share of the episode left (time_left). A decision's reward
+    is the task's reward summed over its k steps. Episodes end at the task's horizon (terminated:
     it pays the terminal reward there) and restart at once with a new target (same-step
     autoreset, the last observation in info["final_obs"]).
 
@@ -280,14 +284,15 @@ class TaskEnv:
         if action not in ((None,) if cesn is None else ACTIONS):
             raise ValueError(f"action must be one of {ACTIONS} with a CESN, None without one "
                              f"(the action is the torque), got {action!r}")
-        if (action == "delta") != (delta is not None) or not (delta is None or 0 < delta <= 2):
-            raise ValueError(f"action='delta' takes a step delta in (0, 2] (and only it does), "
-                             f"got action={action!r}, delta={delta!r}")
+        stepped = action == "increment"
+        if stepped != (delta is not None) or not (delta is None or 0 < delta <= 2):
+            raise ValueError(f"action='increment' takes a step delta in (0, 2] (and only it "
+                             f"does), got action={action!r}, delta={delta!r}")
         if not 0 <= focus < 1:
             raise ValueError(f"focus must be in [0, 1), got {focus!r}")
         self.action, self.delta = action, delta
         self.time_left, self.focus = bool(time_left), float(focus)
-        self.obs_dim = r2d.OBS_DIM + 2 * (action == "delta") + self.time_left
+        self.obs_dim = r2d.OBS_DIM + 2 * (action == "increment") + self.time_left
         self.task = TASKS[task] if isinstance(task, str) else task
         self.steps, self.k = self.task["steps"], k or self.task["k"]
         if self.steps % self.k:
@@ -304,12 +309,12 @@ class TaskEnv:
         self.arms = r2d.Reacher2DVec(num_envs, obstacle=self.task["obstacle"])
         self.goal_index, self.t = np.zeros(num_envs, int), np.zeros(num_envs, int)
         self.path_length, self.error_sum = np.zeros(num_envs), np.zeros(num_envs)
-        self.offset = np.zeros((num_envs, 2))    # "delta": the offset so far
+        self.summed_offset = np.zeros((num_envs, 2))    # "increment": the offset o so far
         self.success_rate = np.zeros(len(goals))
 
     def _start(self, mask, goal_indices):
         """Start new episodes in the envs of mask, at the given goals."""
-        self.goal_index[mask], self.t[mask], self.offset[mask] = goal_indices, 0, 0.0
+        self.goal_index[mask], self.t[mask], self.summed_offset[mask] = goal_indices, 0, 0.0
         self.arms.reset(options={"target": self.goals[self.goal_index, 0], "reset_mask": mask})
         self.path_length[mask], self.error_sum[mask] = 0.0, 0.0
         if self.cesn is not None:
@@ -326,13 +331,13 @@ class TaskEnv:
         goal = self.goals[self.goal_index, np.minimum(self.t, self.steps - 1)]
         q = self.arms.q
         parts = [np.cos(q), np.sin(q), q, self.arms.qdot, goal, self.arms.fingertip]
-        parts += [self.offset] * (self.action == "delta")
+        parts += [self.summed_offset] * (self.action == "increment")
         parts += [(1.0 - self.t / self.steps)[:, None]] * self.time_left
         return np.hstack(parts)
 
     def context(self, a, goal):
         """The CESN's context for action a (n, 2) while the target is at goal (n, 2)."""
-        return REACH * a if self.action == "context" else goal + OFFSET_RANGE * a
+        return ARM_REACH * a if self.action == "context" else goal + OFFSET_RANGE * a
 
     def reset(self, seed=None, goal_indices=None):
         if seed is not None:
@@ -348,20 +353,20 @@ class TaskEnv:
         a = np.clip(np.asarray(action, float), -1.0, 1.0)
         if a.shape != (self.num_envs, 2) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite with shape ({self.num_envs}, 2)")
-        if self.action == "delta":
-            self.offset = a = np.clip(self.offset + self.delta * a, -1.0, 1.0)
+        if self.action == "increment":
+            self.summed_offset = a = np.clip(self.summed_offset + self.delta * a, -1.0, 1.0)
         reward, hits = np.zeros(self.num_envs), np.zeros(self.num_envs, int)
         tips, qs, contexts = [], [], []
         for _ in range(self.k):
             goal = self.goals[self.goal_index, self.t]
             if self.cesn is None:
-                u = a
-            else:
+                torque = a
+            else:   # the CESN's outputs are (fingertip, torque); it takes no input u here
                 contexts.append(self.context(a, goal))
                 f = np.hstack([self.arms.q, self.arms.qdot]) if self.cesn.n_feedback else None
-                u = np.clip(self.cesn.step(contexts[-1], f)[:, 2:4], -1.0, 1.0)
+                torque = np.clip(self.cesn.step(contexts[-1], f)[:, 2:4], -1.0, 1.0)
             before = self.arms.fingertip
-            _, _, _, _, info = self.arms.step(u)
+            _, _, _, _, info = self.arms.step(torque)
             tip, hit = self.arms.fingertip, info["collision"]
             distance = np.linalg.norm(tip - goal, axis=1)
             self.path_length += np.linalg.norm(tip - before, axis=1)
@@ -426,7 +431,7 @@ def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, log_eve
     baseline. env_kw goes to TaskEnv, ppo_kw to ppo_numpy.PPO (PPO_CONFIGS holds the protocols'
     settings). Returns the agent and its history (one entry per PPO update)."""
     env = TaskEnv(task, goals, num_envs=num_envs, cesn=cesn, k=k, seed=seed, **(env_kw or {}))
-    agent = ppo.PPO(env.obs_dim, r2d.ACT_DIM, seed=seed, **ppo_kw)
+    agent = ppo_numpy.PPO(env.obs_dim, r2d.ACT_DIM, seed=seed, **ppo_kw)
     history = agent.learn(env, episodes * (env.steps // env.k), callback=callback,
                           log_every=log_every, seed=seed)
     return agent, history
@@ -517,8 +522,7 @@ def fit_task_cesn(task, seed=0, feedback=True, augment="relabel", **config):
 # ---------------------------------------------------------------------------------------
 # The protocols: the paper's as written, and ours (the project's measured changes)
 # ---------------------------------------------------------------------------------------
-_CLEANRL = dict(hidden=(64, 64), rollout_steps=2048, epochs=10, minibatch_size=64,
-                gamma=0.99, gae_lambda=0.95, lr_actor=3e-4, lr_critic=3e-4)
+# Each config changes ppo_numpy.PPO's defaults, which are CleanRL's continuous-action PPO's.
 PPO_CONFIGS = {
     # The paper's PPO: its numbers (actor and critic of four layers, two hidden, 2,000
     # transitions per update used over 100 epochs, read as 100 full-batch steps, Adam 1e-3 actor
@@ -536,21 +540,22 @@ PPO_CONFIGS = {
                         normalize_obs=False, scale_rewards=False, dtype="float32",
                         returns="normalized_mc", fixed_std=0.6, std_decay=(0.05, 250_000, 0.1),
                         tanh_mean=True),
-    # Ours, from CleanRL's. "short": a reaching episode has two decisions, so returns are Monte
-    # Carlo (gamma = lambda = 1), updates come often (4 decisions per env, 30 epochs) and a small
-    # initial std explores around the CESN alone. "long" (20-60 decisions): discounting, GAE
-    # and CleanRL's slower, steadier updates. "track": "long" exploring less, since the CESN
-    # alone already tracks the circle to about 1 cm. "k1": PPO acting every step.
-    "short": {**_CLEANRL, "rollout_steps": 256, "epochs": 30, "gamma": 1.0, "gae_lambda": 1.0,
-              "lr_actor": 1e-3, "lr_critic": 1e-3, "init_log_std": -1.5},
-    "long": {**_CLEANRL, "init_log_std": -2.0},
-    "track": {**_CLEANRL, "init_log_std": -3.0},
-    "k1": {**_CLEANRL, "init_log_std": -0.5},
+    # Ours. "short": a reaching episode has two decisions, so returns are Monte Carlo
+    # (gamma = lambda = 1), updates come often (4 decisions per env, 30 epochs) and a small
+    # initial std explores around the CESN alone. "long" (20-60 decisions): CleanRL's
+    # discounting, GAE and slower, steadier updates. "track": "long" exploring less, since the
+    # CESN alone already tracks the circle to about 11 mm. "k1": PPO acting every step.
+    "short": dict(rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3,
+                  lr_critic=1e-3, init_log_std=-1.5),
+    "long": dict(init_log_std=-2.0),
+    "track": dict(init_log_std=-3.0),
+    "k1": dict(init_log_std=-0.5),
 }
 # Per protocol: the parallel envs and the CESN settings that differ from CESN_CONFIG (cesn);
 # per task: training seeds (each with its own CESN), the CESN's inputs and augmentation, the
 # search bound's phases (None: no search), and per trained model its episodes, TaskEnv
-# options (env), PPO settings (ppo, ppo_kw) and decision period (k: the task's unless given).
+# options (env), PPO settings (config, a PPO_CONFIGS name, changed by ppo_kw) and decision
+# period (k: the task's unless given). `python darc.py --show-settings` prints them whole.
 PAPER_PPO = "ppo_pytorch"    # the paper's PPO as its reference runs it (the record)
 PROTOCOLS = {
     "paper": {
@@ -560,43 +565,43 @@ PROTOCOLS = {
         # weak ridge reproduce most demonstrations (161/200, against 8/200 with CESN_CONFIG).
         "reach": dict(seeds=2, feedback=False, augment=None, search=dict(phases=2),
                       cesn=dict(n_reservoir=600, leak=0.2, spectral_radius=0.95, ridge=1e-6),
-                      darc=dict(episodes=50_000, env=dict(action="context"), ppo=PAPER_PPO),
-                      ppo=dict(episodes=200_000, env={}, ppo=PAPER_PPO)),
+                      darc=dict(episodes=50_000, env=dict(action="context"), config=PAPER_PPO),
+                      ppo=dict(episodes=200_000, env={}, config=PAPER_PPO)),
         # With feedback a leak of 0.3 reproduces more (314/320 against 285/320 demonstrations;
         # the circle's CESN alone 17.7 against 34.8 mm).
         "obstacle": dict(seeds=4, feedback=True, augment="paper", search=dict(phases=4),
                          cesn=dict(leak=0.3),
-                         darc=dict(episodes=50_000, env=dict(action="context"), ppo=PAPER_PPO),
-                         ppo=dict(episodes=200_000, env={}, ppo=PAPER_PPO)),
+                         darc=dict(episodes=50_000, env=dict(action="context"), config=PAPER_PPO),
+                         ppo=dict(episodes=200_000, env={}, config=PAPER_PPO)),
         "circle": dict(seeds=3, feedback=True, augment="paper", search=None,
                        cesn=dict(leak=0.3),
-                       darc=dict(episodes=30_000, env=dict(action="context"), ppo=PAPER_PPO),
-                       ppo=dict(episodes=30_000, env={}, ppo=PAPER_PPO)),
+                       darc=dict(episodes=30_000, env=dict(action="context"), config=PAPER_PPO),
+                       ppo=dict(episodes=30_000, env={}, config=PAPER_PPO)),
     },
-    # Each change was measured over 4 seeds (docs/research.md).
+    # Each change was measured over 4 seeds, 3 on the circle (docs/research.md).
     "ours": {
         "num_envs": 64,
         "cesn": dict(n_reservoir=600),
         "reach": dict(seeds=2, feedback=True, augment="relabel", search=dict(phases=2),
-                      darc=dict(episodes=20_000, ppo="short", env=dict(
-                          action="delta", delta=1.0, time_left=True, focus=0.9)),
-                      ppo=dict(episodes=20_000, env=dict(focus=0.75), ppo="short",
+                      darc=dict(episodes=20_000, config="short", env=dict(
+                          action="increment", delta=1.0, time_left=True, focus=0.9)),
+                      ppo=dict(episodes=20_000, env=dict(focus=0.75), config="short",
                                ppo_kw=dict(init_log_std=-4.0)),   # the torque baseline's own
-                      ppo_k1=dict(episodes=20_000, env={}, ppo="k1", k=1)),
+                      ppo_k1=dict(episodes=20_000, env={}, config="k1", k=1)),
         # A weaker ridge extrapolates further around the obstacle (the circle, which reuses
         # these demonstrations, keeps ridge 1: its CESN is fitted with its own settings).
         "obstacle": dict(seeds=4, feedback=True, augment="relabel", search=dict(phases=4),
                          cesn=dict(ridge=0.1),
-                         darc=dict(episodes=15_000, ppo="long", env=dict(
-                             action="delta", delta=0.25, time_left=True, focus=0.75)),
-                         ppo=dict(episodes=15_000, env=dict(focus=0.75), ppo="long",
+                         darc=dict(episodes=15_000, config="long", env=dict(
+                             action="increment", delta=0.25, time_left=True, focus=0.75)),
+                         ppo=dict(episodes=15_000, env=dict(focus=0.75), config="long",
                                   ppo_kw=dict(init_log_std=-4.0)),
-                         ppo_k1=dict(episodes=15_000, env={}, ppo="k1", k=1)),
+                         ppo_k1=dict(episodes=15_000, env={}, config="k1", k=1)),
         "circle": dict(seeds=3, feedback=True, augment="relabel", search=None,
-                       darc=dict(episodes=6_000, env=dict(action="offset"), ppo="track"),
-                       ppo=dict(episodes=6_000, env={}, ppo="track",
+                       darc=dict(episodes=6_000, env=dict(action="offset"), config="track"),
+                       ppo=dict(episodes=6_000, env={}, config="track",
                                 ppo_kw=dict(init_log_std=-1.5)),   # the torque baseline's own
-                       ppo_k1=dict(episodes=6_000, env={}, ppo="k1", k=1)),
+                       ppo_k1=dict(episodes=6_000, env={}, config="k1", k=1)),
     },
 }
 # --quick: one seed, a few episodes, a small search.
@@ -612,12 +617,16 @@ PAPER = {   # the paper's results, to print beside ours
 
 
 def model_settings(protocol, task, model, quick=False, ppo_settings=None):
-    """What a protocol trains for one model: episodes, TaskEnv options, PPO settings (the dict
-    ppo_settings instead, whole, if given), k and the number of parallel envs."""
+    """What a protocol trains for one model: episodes, TaskEnv options, PPO settings (from
+    ppo_settings instead, if given; either way with every default filled in), k and the number
+    of parallel envs."""
     if model not in TRAINED or model not in PROTOCOLS[protocol][task]:
         raise ValueError(f"the {protocol!r} protocol trains no {model!r} on {task!r}")
     m = PROTOCOLS[protocol][task][model]
-    ppo_kw = ppo_settings or {**PPO_CONFIGS[m["ppo"]], **m.get("ppo_kw", {})}
+    ppo_kw = ppo_settings or {**PPO_CONFIGS[m["config"]], **m.get("ppo_kw", {})}
+    # Whole: with every ppo_numpy.PPO default the settings leave as it is.
+    whole = ppo_numpy.PPO(1, r2d.ACT_DIM, **ppo_kw).config
+    ppo_kw = {key: v for key, v in whole.items() if key not in ("obs_dim", "act_dim", "seed")}
     return dict(episodes=QUICK["episodes"][task] if quick else m["episodes"], env_kw=m["env"],
                 ppo_kw=ppo_kw, k=m.get("k"),
                 num_envs=PROTOCOLS[protocol]["num_envs"])
@@ -628,6 +637,17 @@ def cesn_config(protocol, task=None, **config):
     (if a task is given), then by config."""
     task_config = PROTOCOLS[protocol][task].get("cesn", {}) if task else {}
     return {**CESN_CONFIG, **PROTOCOLS[protocol].get("cesn", {}), **task_config, **config}
+
+
+def settings_table(protocol, task, quick=False):
+    """Everything a protocol runs on a task, whole: the CESN's settings and training data, the
+    search and each trained model's model_settings (`python darc.py --show-settings`)."""
+    spec = PROTOCOLS[protocol][task]
+    return {"seeds": QUICK["seeds"] if quick else spec["seeds"],
+            "cesn": {**cesn_config(protocol, task), "feedback": spec["feedback"],
+                     "augment": spec["augment"]},
+            "search": spec["search"] and {**spec["search"], **(QUICK["search"] if quick else {})},
+            **{m: model_settings(protocol, task, m, quick) for m in TRAINED if m in spec}}
 
 
 def protocol_cesn(protocol, task, seed, **config):
@@ -647,20 +667,24 @@ def open_loop(plan):
 
 
 def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, seed=0,
-                    candidates=None, init_std=0.5, env_kw=None):
+                    candidates=None, init_std=0.5, env_kw=None, hold=None):
     """The cross-entropy method per goal over `phases` piecewise-constant DARC actions (each held
-    for an equal share of the episode's decisions), scored by the final distance (circle: the
-    mean tracking error) plus 1 m per collision step.
+    for an equal share of the episode's decisions, or for `hold` decisions, a = 0 after them),
+    scored by the final distance (circle: the mean tracking error) plus 1 m per collision step.
 
     Not a policy: it sees every goal's outcome, so it bounds what a stage-2 policy can get from
     this CESN. All goals x candidates run as one batch. The first population spreads init_std
-    around the CESN alone (a = target / REACH for "context", else a = 0), or is candidates
+    around the CESN alone (a = target / ARM_REACH for "context", else a = 0), or is candidates
     (m, phases, 2) for every goal. env_kw: TaskEnv's action options (default "offset").
     Returns evaluate()'s dict for each goal's best plan, with "plan" (n, phases, 2) and
     "rollouts" per goal."""
     decisions = TASKS[task]["steps"] // TASKS[task]["k"]
-    if not (isinstance(phases, int) and phases >= 1 and decisions % phases == 0):
+    if hold is None and not (isinstance(phases, int) and phases >= 1 and decisions % phases == 0):
         raise ValueError(f"phases must be a positive divisor of the {decisions} decisions")
+    hold = hold or decisions // phases
+    if not (isinstance(phases, int) and phases >= 1 and 1 <= hold <= decisions // phases):
+        raise ValueError(f"need phases >= 1 held for hold >= 1 decisions, at most the "
+                         f"{decisions} decisions in all")
     if population < 2 or iterations < 1 or not init_std > 0:
         raise ValueError("need population >= 2, iterations >= 1 and init_std > 0")
     if candidates is not None:
@@ -673,10 +697,14 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
     if env_kw["action"] == "context":
         if goals.ndim != 2:
             raise ValueError("the search with action='context' needs static goals (n, 2)")
-        mean[:] = goals[:, None] / REACH
+        mean[:] = goals[:, None] / ARM_REACH
     std = np.full((n, phases, 2), float(init_std))
     best_plan, best_score, rollouts = mean.copy(), np.full(n, np.inf), 0
-    play = lambda plans: open_loop(np.repeat(plans, decisions // phases, axis=1))
+    rest = decisions - phases * hold
+
+    def play(plans):
+        held = np.repeat(plans, hold, axis=1)
+        return open_loop(np.concatenate([held, np.zeros((len(plans), rest, 2))], axis=1))
     for it in range(iterations):
         if it == 0 and candidates is not None:
             plans = np.repeat(candidates[None], n, axis=0)            # (n, m, phases, 2)
@@ -734,16 +762,13 @@ def test_score(task, result):
 
 def run_model(task, model, seed, protocol, cesn, sets, quick=False, save_dir=None,
               episodes=None, env_kw=None, ppo_kw=None, ppo_settings=None):
-    """One model with one seed (and that seed's CESN): PD, the CESN alone and the search need no
-    training; DARC, PPO and PPO at k = 1 train as the protocol says (episodes, and entries of
+    """One model with one seed (and that seed's CESN): PD and the search need no training; DARC, PPO and PPO at k = 1 train as the protocol says (episodes, and entries of
     env_kw and ppo_kw, override its settings; ppo_settings replaces its PPO settings whole)
     and are evaluated with their mean action, also CURVE_POINTS times during training. Returns
     per-episode results."""
     t0, curve, held, history = time.perf_counter(), [], None, None
     if model == "pd":
         test = evaluate_pd(task, sets["test"])
-    elif model == "cesn":
-        test = evaluate(None, task, sets["test"], cesn=cesn)
     elif model == "search":
         config = {**PROTOCOLS[protocol][task]["search"], **(QUICK["search"] if quick else {})}
         test, held = (search_contexts(task, sets[s], cesn, seed=seed, **config)
@@ -781,6 +806,18 @@ def run_model(task, model, seed, protocol, cesn, sets, quick=False, save_dir=Non
             "environment": numeric_environment()}
 
 
+def cesn_alone(task, seed, cesn, sets):
+    """The CESN alone (its context the target) on every target set: a run as run_model returns
+    it (test and held-out episodes), and its test_score on each set."""
+    t0 = time.perf_counter()
+    results = {name: evaluate(None, task, goals, cesn=cesn) for name, goals in sets.items()}
+    run = {"task": task, "model": "cesn", "seed": seed, "test": results["test"],
+           "heldout": results.get("heldout"), "curve": [], "history": None,
+           "seconds": time.perf_counter() - t0, "episodes": 0,
+           "environment": numeric_environment()}
+    return run, {name: test_score(task, result) for name, result in results.items()}
+
+
 def load_trained(task, directory="results"):
     """The models a run of `python darc.py` trained for a task, without training, as its
     summary.json records them: {"cesn": [CESN per seed], "darc": [PPO per seed], "ppo": [...],
@@ -794,7 +831,7 @@ def load_trained(task, directory="results"):
         out = {"cesn": [CESN.load(path("cesn", s)) for s in seeds], "env": {}, "k": {},
                "protocol": settings["protocol"]}
         for m in (m for m in settings["models"] if m in TRAINED):
-            out[m] = [ppo.PPO.load(path(m, s)) for s in seeds]
+            out[m] = [ppo_numpy.PPO.load(path(m, s)) for s in seeds]
             out["env"][m], out["k"][m] = settings[m]["env_kw"], settings[m]["k"]
     except (OSError, KeyError, TypeError, ValueError) as e:
         raise ValueError(f"no trained models for {task!r} in {directory} ({e!r}); "
@@ -1012,10 +1049,11 @@ def animate(task, results, goals, path, episodes=(0,), stride=2, fps=15, dpi=60)
 
 
 def save_figures(task, runs, summary, sets, out):
-    """out/TASK.gif (seed 0's PD, CESN, DARC and PPO on the first test goals) and the figures
+    """out/TASK.gif (seed 0's PD, CESN, DARC and PPO on the first test goals, those that ran; else
+    the search) and the figures
     out/TASK_targets.png, _trajectories.png, _learning.png and, with DARC, _contexts.png."""
     seed0 = {r["model"]: r["test"] for r in runs if r["seed"] == 0}
-    shown = {m: seed0[m] for m in ("pd", "cesn", "darc", "ppo") if m in seed0}
+    shown = {m: seed0[m] for m in ("pd", "cesn", "darc", "ppo") if m in seed0} or seed0
     animate(task, shown, sets["test"], os.path.join(out, f"{task}.gif"), **ANIMATION[task])
     figures = {"targets": plot_targets(task, sets),
                "trajectories": plot_trajectories(task, runs, sets),
@@ -1122,6 +1160,20 @@ def summary_json(summary):
     return re.sub(r"\[\s+([-+0-9.eE,\s]+?)\s+\]", one_line, json.dumps(summary, indent=1))
 
 
+def task_models(protocol, task, models=None):
+    """The models to run of those a protocol has on a task (PD, the CESN alone, the search if
+    it has phases, the trained models it configures): `models`, or by default all of them but
+    ON_REQUEST. A ValueError names any of `models` the protocol does not have."""
+    spec = PROTOCOLS[protocol][task]
+    offered = [m for m in MODELS if m in ("pd", "cesn") or (m in TRAINED and m in spec)
+               or (m == "search" and spec["search"])]
+    missing = [m for m in models or () if m not in offered]
+    if missing:
+        raise ValueError(f"the {protocol!r} protocol has no {', '.join(missing)} on {task!r} "
+                         f"(it has {', '.join(offered)})")
+    return [m for m in offered if (m not in ON_REQUEST if models is None else m in models)]
+
+
 def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, models=None,
              out="results", workers=2):
     """Stage 1 (a CESN per seed) and the protocol's models (or those of `models` it has) on a
@@ -1129,13 +1181,12 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
     and settings), returns (that entry, runs)."""
     spec, t0 = PROTOCOLS[protocol][task], time.perf_counter()
     seeds = seeds or (QUICK["seeds"] if quick else spec["seeds"])
-    offered = [m for m in MODELS if m in ("pd", "cesn") or (m in TRAINED and m in spec)
-               or (m == "search" and spec["search"])]
-    models = [m for m in offered if (m not in ON_REQUEST if models is None else m in models)]
+    models = task_models(protocol, task, models)
     sets = target_sets(task)
     cesns = [protocol_cesn(protocol, task, s) for s in range(seeds)]
-    stage1 = {name: [test_score(task, evaluate(None, task, goals, cesn=c)) for c in cesns]
-              for name, goals in sets.items() if task != "circle"}   # the CESN alone, per seed
+    alone = [cesn_alone(task, s, c, sets) for s, c in enumerate(cesns)]
+    stage1 = {name: [scores[name] for _, scores in alone]
+              for name in sets if task != "circle"}   # the CESN alone, per seed
     print(f"[{task}, {protocol}] {seeds} CESNs fitted in {time.perf_counter() - t0:.1f} s" + (
         "; the CESN alone within 1 cm, per seed: " + ", ".join(
             f"{name} {'/'.join(map(str, hits))} of {len(sets[name])}"
@@ -1149,14 +1200,15 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
     cost = lambda m: settings[m]["episodes"] * (1 if m == "ppo_k1" else 0.5)
     jobs = [(task, m, s, protocol, cesns[s], sets, quick, directory, settings[m]["episodes"])
             for m in sorted(trained, key=cost, reverse=True) for s in range(seeds)]
-    jobs += [(task, m, s, protocol, cesns[s], sets, quick)
-             for m in ("search", "cesn") if m in models for s in range(seeds)]
+    jobs += [(task, "search", s, protocol, cesns[s], sets, quick)
+             for s in range(seeds) if "search" in models]
     jobs += [(task, "pd", 0, protocol, None, sets)] * ("pd" in models)
     if workers > 1:
         with worker_pool(workers) as pool:
             runs = pool.starmap(run_model, jobs, chunksize=1)
     else:
         runs = [run_model(*job) for job in jobs]
+    runs += [run for run, _ in alone] * ("cesn" in models)
     for seed, cesn in enumerate(cesns):    # beside the agents run_model saved
         cesn.save(os.path.join(directory, f"{task}_cesn_seed{seed}.npz"))
     summary = summarize(task, runs)
@@ -1199,6 +1251,9 @@ def main(argv=None, pin=False):
                         "--quick)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="parallel training processes")
+    parser.add_argument("--show-settings", action="store_true", help="print every setting "
+                        "the command would run with (CESN, search, each model's episodes, env "
+                        "and PPO) and exit")
     parser.add_argument("--unpinned", action="store_true", help="run with this CPU's fastest "
                         "BLAS kernels and SIMD loops instead of NUMERIC_PINS (training then "
                         "differs from the committed runs within the seeds' spread)")
@@ -1211,13 +1266,23 @@ def main(argv=None, pin=False):
     models = None if args.models is None else args.models.split(",")
     if models is not None and (not models or not set(models) <= set(MODELS)):
         parser.error(f"--models takes names from {', '.join(MODELS)}, got {args.models!r}")
+    tasks = list(TASKS) if args.task == "all" else [args.task]
+    if args.show_settings:
+        table = {task: settings_table(args.protocol, task, args.quick) for task in tasks}
+        print(summary_json(table))
+        return table
+    for task in tasks:   # before anything runs
+        try:
+            task_models(args.protocol, task, models)
+        except ValueError as e:
+            parser.error(f"--models: {e}")
     out = args.out or os.path.join("results", *["paper"] * (args.protocol == "paper"),
                                    *["quick"] * args.quick)
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
     summary = {task: run_task(task, args.protocol, args.quick, args.seeds, args.episodes, models,
                               out, args.workers)[0]
-               for task in (TASKS if args.task == "all" else [args.task])}
+               for task in tasks}
     print(f"total {time.perf_counter() - t0:.0f} s; wrote "
           f"{os.path.relpath(os.path.join(out, 'summary.json'))} and the figures")
     return summary

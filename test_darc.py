@@ -803,11 +803,11 @@ def test_task_env_actions_give_the_hand_computed_contexts_and_rewards():
     by_hand_contexts = {   # the context of each of the two decisions, by hand
         "context": [0.21 * a for a in script],
         "offset": [goal + 0.2 * a for a in script],
-        "delta": [goal + 0.2 * o for o in offsets],
+        "increment": [goal + 0.2 * o for o in offsets],
         "alone": [goal, goal]}
     paid = 0
     for action, contexts in by_hand_contexts.items():
-        kw = {"alone": dict(action="offset"), "delta": dict(action="delta", delta=0.5)}.get(
+        kw = {"alone": dict(action="offset"), "increment": dict(action="increment", delta=0.5)}.get(
             action, dict(action=action))
         env = darc.TaskEnv("reach", goal, num_envs=1, cesn=cesn, **kw)
         env.reset(goal_indices=[0])
@@ -818,7 +818,7 @@ def test_task_env_actions_give_the_hand_computed_contexts_and_rewards():
             tips.extend(info["tips"][:, 0])
             seen.append(info["contexts"][:, 0])
         assert done[0] and len(tips) == 51 and obs.shape == (1, env.obs_dim)
-        assert env.obs_dim == 12 + 2 * (action == "delta")
+        assert env.obs_dim == 12 + 2 * (action == "increment")
         # Replay by hand: the same CESN with the context held for 25 steps, the same arm.
         arm = r2d.Reacher2D()
         arm.reset(options={"target": goal[0]})
@@ -846,18 +846,19 @@ def test_context_action_of_the_target_is_the_cesn_alone_and_bad_options_raise():
     cesn = darc.fit_task_cesn("reach", n_reservoir=60)
     goals = darc.target_sets("reach")["test"][:6]
     alone = darc.evaluate(None, "reach", goals, cesn=cesn)
-    box = darc.evaluate(lambda obs: goals / darc.REACH, "reach", goals, cesn=cesn,
+    box = darc.evaluate(lambda obs: goals / darc.ARM_REACH, "reach", goals, cesn=cesn,
                         env_kw=dict(action="context"))
     assert np.allclose(box["paths"], alone["paths"], rtol=0, atol=1e-9)
     assert np.allclose(box["contexts"], goals[:, None], rtol=0, atol=1e-15)
     # The paper's mapping is TaskEnv's default with a CESN; its box holds the whole workspace.
     assert darc.TaskEnv("reach", goals, cesn=cesn).action == "context"
-    assert darc.REACH == r2d.L1 + r2d.L2
+    stretched = r2d.forward_kinematics(np.array([[0.7, 0.0], [-2.0, 0.0]]))
+    assert np.allclose(np.linalg.norm(stretched, axis=1), darc.ARM_REACH)   # the arm's reach
     for bad, match in ((dict(action="torque"), "action must be one of"),
-                       (dict(action="delta"), "delta"),
+                       (dict(action="increment"), "delta"),
                        (dict(action="offset", delta=0.5), "delta"),
-                       (dict(action="delta", delta=3.0), "delta"),
-                       (dict(action="delta", delta=0.0), "delta")):
+                       (dict(action="increment", delta=3.0), "delta"),
+                       (dict(action="increment", delta=0.0), "delta")):
         with pytest.raises(ValueError, match=match):
             darc.TaskEnv("reach", goals, cesn=cesn, **bad)
     with pytest.raises(ValueError, match="None without one"):
@@ -932,13 +933,18 @@ def test_search_with_a_grid_of_one_phase_returns_the_grids_best():
     assert found["rollouts"] == len(grid)
     more = darc.search_contexts("reach", goals, cesn, phases=2, population=8, iterations=3)
     assert more["rollouts"] == 24 and np.all(np.abs(more["plan"]) <= 1)
+    # hold: one phase of one decision, then the CESN alone (a = 0: the context is the target)
+    first = darc.search_contexts("reach", goals, cesn, phases=1, hold=1, population=4,
+                                 iterations=1)
+    assert np.allclose(first["contexts"][:, 25:], goals[:, None], rtol=0, atol=1e-15)
+    assert not np.allclose(first["contexts"][:, :25], goals[:, None])
     # With the paper's mapping the search starts at the CESN alone, a = target / REACH.
     alone = darc.evaluate(None, "reach", goals, cesn=cesn)["final_distance"]
     box = darc.search_contexts("reach", goals, cesn, phases=2, population=4, iterations=1,
                                env_kw=dict(action="context"))
     assert np.all(box["final_distance"] <= alone + 1e-9)
     for bad in (dict(phases=3), dict(phases=0), dict(population=1), dict(iterations=0),
-                dict(phases=1, candidates=np.zeros((4, 2, 2)))):
+                dict(phases=1, candidates=np.zeros((4, 2, 2))), dict(phases=2, hold=2)):
         with pytest.raises(ValueError):
             darc.search_contexts("reach", goals, cesn, **bad)
 
@@ -954,23 +960,23 @@ def test_success_curve_is_recorded_with_the_mean_action_and_ends_at_evaluate():
     assert summary["darc"]["success_curve"][-1] == [int(episodes[-1]), summary["darc"]["success"]]
 
 
-def test_delta_actions_integrate_the_context_and_extend_the_observation():
+def test_increment_actions_integrate_the_context_and_extend_the_observation():
     cesn = darc.fit_task_cesn("reach", n_reservoir=60)
     goals = darc.target_sets("reach")["test"][:4]
-    env = darc.TaskEnv("reach", goals, num_envs=4, cesn=cesn, action="delta", delta=0.25,
+    env = darc.TaskEnv("reach", goals, num_envs=4, cesn=cesn, action="increment", delta=0.25,
                        time_left=True)
     obs, _ = env.reset(goal_indices=np.arange(4))
     assert obs.shape == (4, r2d.OBS_DIM + 3) and np.allclose(obs[:, -1], 1.0)
     obs, *_ = env.step(np.full((4, 2), 0.8), autoreset=False)
-    assert np.allclose(env.offset, 0.2) and np.allclose(obs[:, 12:14], 0.2)
+    assert np.allclose(env.summed_offset, 0.2) and np.allclose(obs[:, 12:14], 0.2)
     assert np.allclose(obs[:, -1], 0.5)
     zero = darc.evaluate(lambda obs: np.zeros((4, 2)), "reach", goals, cesn=cesn,
-                         env_kw=dict(action="delta", delta=0.25, time_left=True))
+                         env_kw=dict(action="increment", delta=0.25, time_left=True))
     alone = darc.evaluate(None, "reach", goals, cesn=cesn)
     assert np.allclose(zero["paths"], alone["paths"])       # a = 0 is the CESN alone here too
     for bad in (0.0, 3.0):
         with pytest.raises(ValueError, match="delta"):
-            darc.TaskEnv("reach", goals, cesn=cesn, action="delta", delta=bad)
+            darc.TaskEnv("reach", goals, cesn=cesn, action="increment", delta=bad)
 
 
 def test_focus_draws_unsolved_goals_more_and_tracks_success():
@@ -1136,7 +1142,7 @@ def test_paper_protocol_quick_run_records_its_settings_and_models_choose(tmp_pat
         assert settings["augment"] == (None if task == "reach" else "paper")
         assert settings["feedback"] == (task != "reach")
         assert darc.load_trained(task, str(out))["protocol"] == "paper"
-    assert darc.PROTOCOLS["paper"]["obstacle"]["ppo"]["episodes"] == 200_000
+        assert settings["ppo"]["episodes"] == darc.QUICK["episodes"][task]   # not the paper's
     # --models runs only what it names, the models on request included
     only = tmp_path / "only"
     run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", "--models",
@@ -1147,10 +1153,38 @@ def test_paper_protocol_quick_run_records_its_settings_and_models_choose(tmp_pat
     assert {m for m in reach if m in darc.MODELS} == {"cesn", "darc", "ppo_k1"}
     assert reach["settings"]["models"] == ["cesn", "darc", "ppo_k1"]
     assert set(darc.load_trained("reach", str(only))) >= {"darc", "ppo_k1"}
-    for bad in (["--models", "darc,sac"], ["--models", ""], ["--protocol", "mine"]):
-        run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", *bad], cwd=HERE,
-                             capture_output=True, text=True, timeout=60)
+    # a model without a picture of its own (the search) gets the GIF and the figures
+    search = tmp_path / "search"
+    run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", "--models", "search",
+                          "--out", str(search)], cwd=HERE, capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert (search / "reach.gif").exists() and (search / "reach_trajectories.png").exists()
+    # what a protocol does not have is refused before anything runs
+    for bad in (["reach", "--models", "darc,sac"], ["reach", "--models", ""],
+                ["reach", "--protocol", "mine"], ["circle", "--models", "search"],
+                ["--protocol", "paper", "--models", "ppo_k1"]):
+        run = subprocess.run([sys.executable, "darc.py", "--quick", *bad, "--out",
+                              str(tmp_path / "refused")], cwd=HERE, capture_output=True,
+                             text=True, timeout=60)
         assert run.returncode != 0 and ("--models" in run.stderr or "--protocol" in run.stderr)
+        assert not (tmp_path / "refused").exists()
+    assert "no search on 'circle'" in subprocess.run(
+        [sys.executable, "darc.py", "circle", "--models", "search"], cwd=HERE,
+        capture_output=True, text=True, timeout=60).stderr
+
+
+def test_show_settings_prints_every_setting_whole():
+    run = subprocess.run([sys.executable, "darc.py", "reach", "--show-settings"], cwd=HERE,
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr[-2000:]
+    table = json.loads(run.stdout[run.stdout.index("{\n"):])["reach"]
+    darc_ppo = table["darc"]["ppo_kw"]
+    assert darc_ppo["epochs"] == 30 and darc_ppo["clip"] == 0.2     # "short" over the defaults
+    assert table["ppo"]["ppo_kw"]["init_log_std"] == -4.0           # the baseline's own
+    assert table["cesn"]["n_reservoir"] == 600 and table["darc"]["env_kw"]["focus"] == 0.9
+    agent = ppo.PPO(3, 2, **darc_ppo)      # whole: every PPO argument but the sizes and seed
+    assert set(agent.config) == set(darc_ppo) | {"obs_dim", "act_dim", "seed"}
 
 
 def test_demo_notebook_runs_headless_in_quick_mode(tmp_path):

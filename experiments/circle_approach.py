@@ -15,24 +15,13 @@ import darc  # noqa: E402  (the project's root, one folder up)
 import reacher2d as r2d  # noqa: E402
 
 
-def approach_search(cesn, goal, seed=0, population=32, iterations=12):
-    """CEM over 3 offsets, each held 2 decisions; returns the best plan's (mean, first 30,
-    after) radial errors."""
-    rng, mean, std = np.random.default_rng(seed), np.zeros((3, 2)), np.full((3, 2), 0.7)
-    best = (np.inf,)
-    for _ in range(iterations):
-        cand = np.clip(mean + std * rng.standard_normal((population, 3, 2)), -1, 1)
-        cand[0] = mean
-        plan = np.zeros((population, 60, 2))
-        plan[:, :6] = np.repeat(cand, 2, axis=1)
-        paths = darc.evaluate(darc.open_loop(plan), "circle", np.repeat(goal, population, 0),
-                              cesn=cesn, env_kw=dict(action="offset"))["paths"]
-        e = darc.tracking_errors(paths)
-        order = np.argsort(e.mean(1))
-        if e[order[0]].mean() < best[0]:
-            best = (e[order[0]].mean(), e[order[0], :30].mean(), e[order[0], 30:].mean())
-        mean, std = cand[order[:8]].mean(0), cand[order[:8]].std(0) + 0.02
-    return best
+def approach_search(cesn, goal, seed=0):
+    """The search over 3 offsets, each held 2 decisions, the CESN alone after them; returns the
+    best plan's (mean, first 30, after) radial errors."""
+    found = darc.search_contexts("circle", goal, cesn, phases=3, hold=2, population=32,
+                                 iterations=12, seed=seed, init_std=0.7)
+    e = darc.tracking_errors(found["paths"])[0]
+    return e.mean(), e[:30].mean(), e[30:].mean()
 
 
 if __name__ == "__main__":
