@@ -1202,9 +1202,15 @@ def test_demo_notebook_runs_headless_in_quick_mode(tmp_path):
     finally:
         os.environ.clear()
         os.environ.update(saved)
-    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
-              if o.output_type == "error"]
-    assert not errors
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert all(c.execution_count for c in code)     # every cell ran, in order
+    text = lambda c: "".join(o.get("text", "") for o in c.outputs)
+    assert any("largest difference to CESN.fit" in text(c) for c in code)   # Eq. 3 by hand
+    assert any("= running" in text(c) and "terminal" in text(c) for c in code)
+    pictures = [c for c in code if "load_trained" in "".join(c.source)
+                and any("image/png" in o.get("data", {}) for o in c.outputs)]
+    assert len(pictures) == 2            # the three tasks' trajectories and your own target
+    assert os.path.getsize(os.path.join(HERE, "demo.ipynb")) <= 1_000_000   # as committed
 
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__, "-q"] + sys.argv[1:]))
