@@ -762,10 +762,11 @@ def test_score(task, result):
 
 def run_model(task, model, seed, protocol, cesn, sets, quick=False, save_dir=None,
               episodes=None, env_kw=None, ppo_kw=None, ppo_settings=None):
-    """One model with one seed (and that seed's CESN): PD and the search need no training; DARC, PPO and PPO at k = 1 train as the protocol says (episodes, and entries of
-    env_kw and ppo_kw, override its settings; ppo_settings replaces its PPO settings whole)
-    and are evaluated with their mean action, also CURVE_POINTS times during training. Returns
-    per-episode results."""
+    """One model with one seed (and that seed's CESN): PD and the search need no training
+    (cesn_alone runs the CESN alone); DARC, PPO and PPO at k = 1 train as the protocol says
+    (episodes, and entries of env_kw and ppo_kw, override its settings; ppo_settings replaces
+    its PPO settings whole) and are evaluated with their mean action, also CURVE_POINTS times
+    during training. Returns per-episode results."""
     t0, curve, held, history = time.perf_counter(), [], None, None
     if model == "pd":
         test = evaluate_pd(task, sets["test"])

@@ -3,9 +3,11 @@ obstacle task takes minutes per seed): for each seed's CESN of a protocol, the t
 test and held-out sets that darc.search_contexts brings within 1 cm with no collision step.
 Appends one JSON line per seed, set and strength to LOG and prints the table of LOG.
 
-    python experiments/search_bound.py PROTOCOL TASK LOG [--seeds N]
+    python experiments/search_bound.py PROTOCOL TASK LOG [--seeds N] [--first-seed S]
         [--strength PHASES,POPULATION,ITERATIONS ...] [--cesn JSON]
-        [--action offset|context]"""
+        [--action offset|context]
+
+--first-seed S runs seeds S to N - 1 only, to add seeds to a log that has the first S."""
 import argparse
 import json
 import os
@@ -69,6 +71,7 @@ if __name__ == "__main__":
     parser.add_argument("task", choices=("reach", "obstacle"))
     parser.add_argument("log")
     parser.add_argument("--seeds", type=int, default=None, help="default: the protocol's")
+    parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument("--strength", nargs="+", default=["4,16,10"],
                         help="PHASES,POPULATION,ITERATIONS (default 4,16,10, the run's)")
     parser.add_argument("--cesn", type=json.loads, default={},
@@ -80,7 +83,8 @@ if __name__ == "__main__":
     seeds = args.seeds or darc.PROTOCOLS[args.protocol][args.task]["seeds"]
     strengths = [tuple(int(v) for v in s.split(",")) for s in args.strength]
     jobs = [(args.protocol, args.task, seed, part, *st, args.cesn, args.action)
-            for st in strengths for seed in range(seeds) for part in ("test", "heldout")]
+            for st in strengths for seed in range(args.first_seed, seeds)
+            for part in ("test", "heldout")]
     with darc.worker_pool(2) as pool:
         for out in pool.imap_unordered(run_job, jobs):      # logged as each search ends
             with open(args.log, "a") as f:
