@@ -225,7 +225,7 @@ class CESN:
 OBSTACLE = r2d.Obstacle((0.15, 0.05), 0.02)
 # Per task: steps per episode T, decision period k and the reward weights of Table 3, named by
 # what they weigh: alpha_d r_d + beta_s r_s (running), bonus - gamma_L L or bonus - eta_p p_e
-# (terminal; the paper calls the bonus c, here the context's letter).
+# (terminal; the paper names the bonus c, the letter the context has here).
 TASKS = {
     "reach":    dict(steps=50, k=25, alpha_d=-1.0, beta_s=2.0, gamma_L=100.0, bonus=100.0,
                      eta_p=None, obstacle=None),
