@@ -679,10 +679,12 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
     Returns evaluate()'s dict for each goal's best plan, with "plan" (n, phases, 2) and
     "rollouts" per goal."""
     decisions = TASKS[task]["steps"] // TASKS[task]["k"]
-    if hold is None and not (isinstance(phases, int) and phases >= 1 and decisions % phases == 0):
-        raise ValueError(f"phases must be a positive divisor of the {decisions} decisions")
-    hold = hold or decisions // phases
-    if not (isinstance(phases, int) and phases >= 1 and 1 <= hold <= decisions // phases):
+    if hold is None:
+        if not (isinstance(phases, int) and phases >= 1 and decisions % phases == 0):
+            raise ValueError(f"phases must be a positive divisor of the {decisions} decisions")
+        hold = decisions // phases
+    if not (isinstance(phases, int) and phases >= 1 and isinstance(hold, int)
+            and 1 <= hold <= decisions // phases):
         raise ValueError(f"need phases >= 1 held for hold >= 1 decisions, at most the "
                          f"{decisions} decisions in all")
     if population < 2 or iterations < 1 or not init_std > 0:
