@@ -1,0 +1,122 @@
+"""Every setting of the reproduction's runs, one literal per protocol.
+
+"paper": the paper's method as written, filled in where it is silent; "ours": the project's
+measured changes (each measured over 4 seeds, 3 on the circle; docs/research.md). For each
+task:
+  seeds      training seeds; seed s trains every model with CESN s (stage 1, fitted with seed s)
+  cesn       darc.fit_task_cesn's arguments: the CESN's inputs, augmentation and settings
+  search     darc.search_contexts' strength (None: no search)
+  darc, ppo, ppo_k1
+             each trained model: its episodes, parallel envs, decision period k, TaskEnv's
+             options (env_kw) and ppo_numpy.PPO's settings (ppo_kw; every other PPO setting
+             is ppo_numpy's default, CleanRL's)
+`python darc.py --show-settings` prints them.
+"""
+
+# The paper's PPO: its numbers (actor and critic of four layers, two hidden, 2,000 transitions
+# per update used over 100 epochs, read as 100 full-batch steps, Adam 1e-3 actor / 1e-4 critic),
+# completed by PPO-PyTorch (nikhilbarhate99/PPO-PyTorch), whose structure and words the paper's
+# text matches (experiments/sweep_stage2.py holds the other reading, Spinning Up's; the
+# research record measures both): tanh layers (of 32 units, not its 64, which would take the
+# protocol past 3 hours), a tanh on the mean, a fixed std of 0.6 lowered by 0.05 every 250,000
+# steps down to 0.1, gamma 0.99, Monte Carlo returns standardised over the rollout with
+# advantage = return - V, loss -min(...) + 0.5 MSE - 0.01 entropy (vf_coef 1), PyTorch's Adam
+# epsilon and float32; no annealing, gradient clipping, or observation or reward normalisation.
+PAPER_PPO = dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size=2000,
+                 gamma=0.99, clip=0.2, ent_coef=0.01, vf_coef=1.0, lr_actor=1e-3, lr_critic=1e-4,
+                 anneal_lr=False, max_grad_norm=None, adam_eps=1e-8, normalize_obs=False,
+                 scale_rewards=False, dtype="float32", returns="normalized_mc", fixed_std=0.6,
+                 std_decay=(0.05, 250_000, 0.1), tanh_mean=True)
+# Ours' PPO. Reaching: an episode has two decisions, so returns are Monte Carlo (gamma = lambda
+# = 1), updates come often (4 decisions per env, 30 epochs) and a small initial std explores
+# around the CESN alone. The obstacle task and the circle (20-60 decisions): CleanRL's
+# discounting, GAE and slower, steadier updates, the circle exploring less, since the CESN
+# alone already tracks it to about 11 mm. The torque baseline has its own initial std, and PPO
+# acting every step (ppo_k1) a wide one.
+
+PROTOCOLS = {
+    "paper": {
+        # On Reacher's joints a CESN driven by the context alone must get an open-loop torque
+        # sequence into a double integrator right to its last step: a slow reservoir and a
+        # weak ridge reproduce most demonstrations (161/200, against 8/200 with ours' CESN).
+        # 50 envs x 40 decisions: the paper's 2,000 transitions per update.
+        "reach": dict(
+            seeds=2,
+            cesn=dict(feedback=False, augment=None, n_reservoir=600, spectral_radius=0.95,
+                      leak=0.2, context_scale=0.3, feedback_scale=0.3, ridge=1e-6),
+            search=dict(phases=2, population=16, iterations=10),
+            darc=dict(episodes=50_000, num_envs=50, k=25, env_kw=dict(action="context"),
+                      ppo_kw=PAPER_PPO),
+            ppo=dict(episodes=200_000, num_envs=50, k=25, env_kw={}, ppo_kw=PAPER_PPO)),
+        # With feedback a leak of 0.3 reproduces more (314/320 against 285/320 demonstrations;
+        # the circle's CESN alone 17.7 against 34.8 mm).
+        "obstacle": dict(
+            seeds=4,
+            cesn=dict(feedback=True, augment="paper", n_reservoir=300, spectral_radius=0.5,
+                      leak=0.3, context_scale=0.3, feedback_scale=0.3, ridge=1.0),
+            search=dict(phases=4, population=16, iterations=10),
+            darc=dict(episodes=50_000, num_envs=50, k=5, env_kw=dict(action="context"),
+                      ppo_kw=PAPER_PPO),
+            ppo=dict(episodes=200_000, num_envs=50, k=5, env_kw={}, ppo_kw=PAPER_PPO)),
+        "circle": dict(
+            seeds=3,
+            cesn=dict(feedback=True, augment="paper", n_reservoir=300, spectral_radius=0.5,
+                      leak=0.3, context_scale=0.3, feedback_scale=0.3, ridge=1.0),
+            search=None,
+            darc=dict(episodes=30_000, num_envs=50, k=5, env_kw=dict(action="context"),
+                      ppo_kw=PAPER_PPO),
+            ppo=dict(episodes=30_000, num_envs=50, k=5, env_kw={}, ppo_kw=PAPER_PPO)),
+    },
+    "ours": {
+        "reach": dict(
+            seeds=2,
+            cesn=dict(feedback=True, augment="relabel", n_reservoir=600, spectral_radius=0.5,
+                      leak=1.0, context_scale=0.3, feedback_scale=0.3, ridge=1.0),
+            search=dict(phases=2, population=16, iterations=10),
+            darc=dict(episodes=20_000, num_envs=64, k=25, env_kw=dict(
+                action="increment", delta=1.0, time_left=True, focus=0.9),
+                ppo_kw=dict(rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0,
+                            lr_actor=1e-3, lr_critic=1e-3, init_log_std=-1.5)),
+            ppo=dict(episodes=20_000, num_envs=64, k=25, env_kw=dict(focus=0.75),
+                     ppo_kw=dict(rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0,
+                                 lr_actor=1e-3, lr_critic=1e-3, init_log_std=-4.0)),
+            ppo_k1=dict(episodes=20_000, num_envs=64, k=1, env_kw={},
+                        ppo_kw=dict(init_log_std=-0.5))),
+        # A weaker ridge extrapolates further around the obstacle (the circle, which reuses
+        # these demonstrations, keeps ridge 1).
+        "obstacle": dict(
+            seeds=4,
+            cesn=dict(feedback=True, augment="relabel", n_reservoir=600, spectral_radius=0.5,
+                      leak=1.0, context_scale=0.3, feedback_scale=0.3, ridge=0.1),
+            search=dict(phases=4, population=16, iterations=10),
+            darc=dict(episodes=15_000, num_envs=64, k=5, env_kw=dict(
+                action="increment", delta=0.25, time_left=True, focus=0.75),
+                ppo_kw=dict(init_log_std=-2.0)),
+            ppo=dict(episodes=15_000, num_envs=64, k=5, env_kw=dict(focus=0.75),
+                     ppo_kw=dict(init_log_std=-4.0)),
+            ppo_k1=dict(episodes=15_000, num_envs=64, k=1, env_kw={},
+                        ppo_kw=dict(init_log_std=-0.5))),
+        "circle": dict(
+            seeds=3,
+            cesn=dict(feedback=True, augment="relabel", n_reservoir=600, spectral_radius=0.5,
+                      leak=1.0, context_scale=0.3, feedback_scale=0.3, ridge=1.0),
+            search=None,
+            darc=dict(episodes=6_000, num_envs=64, k=5, env_kw=dict(action="offset"),
+                      ppo_kw=dict(init_log_std=-3.0)),
+            ppo=dict(episodes=6_000, num_envs=64, k=5, env_kw={},
+                     ppo_kw=dict(init_log_std=-1.5)),
+            ppo_k1=dict(episodes=6_000, num_envs=64, k=1, env_kw={},
+                        ppo_kw=dict(init_log_std=-0.5))),
+    },
+}
+# --quick: one seed, a few episodes, a small search.
+QUICK = dict(seeds=1, episodes={"reach": 300, "obstacle": 150, "circle": 40},
+             search=dict(population=4, iterations=2))
+TRAINED = ("darc", "ppo", "ppo_k1")
+ON_REQUEST = ("ppo_k1",)     # trained only when --models names it
+# The paper's results, printed beside ours.
+PAPER_RESULTS = {
+    "reach": {"cesn": "2/128", "darc": "77/128", "ppo": "15/128"},
+    "obstacle": {"cesn": "0/256", "darc": "256/256", "ppo": "171/256"},
+    "circle": {"pd": "ground truth", "cesn": "worst", "darc": "close to PD", "ppo": "worse"},
+}

@@ -1,0 +1,383 @@
+"""The reproduction of the paper's experiments: every model of a protocol (protocols.py) on the
+three tasks, as `python darc.py` runs it, with the summaries, saved models, figures and GIFs.
+
+    python darc.py [all|reach|obstacle|circle] [--protocol paper|ours] [--models pd,cesn,...]
+                   [--quick] [--seeds N] [--episodes N] [--out DIR] [--workers N]
+                   [--show-settings]
+
+Each task fits a CESN per seed (stage 1), then runs the PD controller, the CESN alone, the
+search bound and the trained models with each seed's CESN, in worker processes, and writes
+OUT/summary.json (results, settings and the numeric environment), OUT/models/, the figures
+and the GIF. load_trained() reads the models back without training.
+"""
+import os
+import platform
+import sys
+
+# PPO turns last-bit differences into other policies, and OpenBLAS (its GEMM kernels) and
+# NumPy (its exp, tanh, sin and cos loops) choose their code by CPU, so a machine with AVX-512
+# trains to other numbers than one without; a GEMM's last digits also depend on how many
+# threads share it. These settings choose the AVX2 paths on every x86-64 CPU with AVX2, and
+# one BLAS thread per process. NumPy and OpenBLAS read them when NumPy loads, so they are set
+# here, before this module imports NumPy: every number of a run is computed in the worker
+# processes spawned below, which inherit them (the process that imports this module may have
+# loaded NumPy already, as `python darc.py` and a notebook have; it only gathers results).
+X86 = platform.machine().lower() in ("x86_64", "amd64")
+NUMERIC_PINS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+                **({"OPENBLAS_CORETYPE": "Haswell",
+                    "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR"} if X86 else {})}
+PINNED_AT_LOAD = "numpy" not in sys.modules or all(
+    os.environ.get(name) == value for name, value in NUMERIC_PINS.items())
+os.environ.update(NUMERIC_PINS)
+
+import argparse  # noqa: E402  (after the pins)
+import ast  # noqa: E402
+import contextlib  # noqa: E402
+import io  # noqa: E402
+import json  # noqa: E402
+import multiprocessing  # noqa: E402
+import re  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+import darc  # noqa: E402
+import ppo_numpy  # noqa: E402
+from experiments import figures  # noqa: E402
+from experiments.protocols import (  # noqa: E402
+    ON_REQUEST, PAPER_RESULTS, PROTOCOLS, QUICK, TRAINED)
+
+MODELS = ("pd", "cesn", "search", "darc", "ppo", "ppo_k1")
+CURVE_POINTS = 10     # test-set evaluations during each training run
+HISTORY = ("episodes", "std", "approx_kl", "policy_steps")   # kept of every PPO update
+
+
+# ---------------------------------------------------------------------------------------
+# What a run computes with
+# ---------------------------------------------------------------------------------------
+def numeric_environment():
+    """This process's versions, BLAS, NumPy's SIMD targets (np.show_config, np.show_runtime)
+    and pin variables; pinned: NumPy loaded with NUMERIC_PINS on an x86-64 CPU with AVX2."""
+    import matplotlib
+    import pymunk
+    text = io.StringIO()
+    with contextlib.redirect_stdout(text), contextlib.redirect_stderr(io.StringIO()):
+        np.show_runtime()
+    simd = ast.literal_eval(re.search(r"'found': (\[[^\]]*\])", text.getvalue()).group(1))
+    blas = np.show_config(mode="dicts")["Build Dependencies"]["blas"]
+    return {"python": platform.python_version(), "numpy": np.__version__,
+            "pymunk": pymunk.version, "matplotlib": matplotlib.__version__,
+            "machine": platform.machine(), "blas": f"{blas['name']} {blas['version']}",
+            "simd": simd, "pinned": PINNED_AT_LOAD and X86 and "X86_V3" in simd,
+            "env": {name: os.environ[name] for name in (*NUMERIC_PINS, "OPENBLAS_L2_SIZE")
+                    if name in os.environ}}
+
+
+def worker_pool(workers):
+    """`workers` spawned processes: each loads NumPy afresh, with the pins and one BLAS thread
+    (a NumPy starts a BLAS thread per core: two side by side ran 3-4x slower)."""
+    return multiprocessing.get_context("spawn").Pool(workers)
+
+
+# ---------------------------------------------------------------------------------------
+# One model with one seed, in a worker
+# ---------------------------------------------------------------------------------------
+def task_score(task, result):
+    """What the tables report: successes within 1 cm, or for the circle the tracking error (m)."""
+    return darc.tracking_error(result) if task == "circle" else darc.successes(result)
+
+
+def stage1(task, seed, cesn_settings):
+    """A seed's CESN (darc.fit_task_cesn with the protocol's settings), the task's target sets
+    and the CESN alone on each of them: (cesn, sets, run, {set: task_score})."""
+    t0 = time.perf_counter()
+    cesn = darc.fit_task_cesn(task, seed, **cesn_settings)
+    sets = darc.target_sets(task)
+    results = {name: darc.evaluate(darc.zero_action, task, goals, cesn=cesn)
+               for name, goals in sets.items()}
+    run = {"task": task, "model": "cesn", "seed": seed, "test": results["test"],
+           "heldout": results.get("heldout"), "curve": [], "history": None,
+           "seconds": time.perf_counter() - t0, "episodes": 0,
+           "environment": numeric_environment()}
+    return cesn, sets, run, {name: task_score(task, r) for name, r in results.items()}
+
+
+def run_model(task, model, seed, cesn, sets, settings=None, save_dir=None):
+    """One model with one seed (and that seed's CESN): the PD controller, the search (settings:
+    its strength), or a trained model (settings: its entry of PROTOCOLS), trained and then
+    evaluated with its mean action, also CURVE_POINTS times during training. Returns the run:
+    its test and held-out episodes, learning curve, PPO history and environment."""
+    t0, curve, held, history, episodes = time.perf_counter(), [], None, None, 0
+    if model == "pd":
+        test = darc.evaluate_pd(task, sets["test"])
+    elif model == "search":
+        test, held = (darc.search_contexts(task, sets[s], cesn, seed=seed, **settings)
+                      for s in ("test", "heldout"))
+    else:
+        episodes, k, env_kw = settings["episodes"], settings["k"], settings["env_kw"]
+        net = cesn if model == "darc" else None
+        every = max(1, episodes // CURVE_POINTS)
+        run = lambda agent, goals: darc.evaluate(agent.act, task, goals, cesn=net, k=k,
+                                                 env_kw=env_kw)
+
+        def progress(agent, entry):
+            if entry["episodes"] >= every * (len(curve) + 1):
+                curve.append((entry["episodes"], task_score(task, run(agent, sets["test"]))))
+                print(f"  {task:8s} {model:6s} seed {seed}  episodes {entry['episodes']:6d}/"
+                      f"{episodes}  mean return {entry['mean_return']:8.2f}  test "
+                      f"{curve[-1][1]:.4g}  std {entry['std']:.3g}  "
+                      f"{time.perf_counter() - t0:6.1f} s", flush=True)
+
+        agent, updates = darc.train(task, sets["test"], episodes, cesn=net, k=k, seed=seed,
+                                    num_envs=settings["num_envs"], env_kw=env_kw,
+                                    ppo_kw=settings["ppo_kw"], callback=progress, log_every=0)
+        test = run(agent, sets["test"])
+        if not curve or curve[-1][0] != updates[-1]["episodes"]:
+            curve.append((updates[-1]["episodes"], task_score(task, test)))
+        # Per update: the policy's std, the approximate KL of its steps, how many it took.
+        history = {key: [round(u[key], 6) if key != "episodes" else u[key] for u in updates]
+                   for key in HISTORY}
+        held = run(agent, sets["heldout"]) if "heldout" in sets else None
+        if save_dir is not None:
+            agent.save(os.path.join(save_dir, f"{task}_{model}_seed{seed}.npz"))
+    return {"task": task, "model": model, "seed": seed, "test": test, "heldout": held,
+            "curve": curve, "history": history, "seconds": time.perf_counter() - t0,
+            "episodes": episodes, "environment": numeric_environment()}
+
+
+# ---------------------------------------------------------------------------------------
+# Summaries
+# ---------------------------------------------------------------------------------------
+def mean_sem(x):
+    x = np.asarray(x, float).ravel()
+    return float(x.mean()), float(x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else 0.0)
+
+
+def summarize(task, runs):
+    """One summary.json entry per model: the test episodes of all seeds pooled."""
+    out = {}
+    for model in MODELS:
+        mine = [r for r in runs if r["model"] == model]
+        if not mine:
+            continue
+        cat = lambda key, part="test": np.concatenate([r[part][key] for r in mine])
+        d = cat("final_distance")
+        entry = {"success": int(np.sum(d < darc.SUCCESS_RADIUS)), "n": len(d), "seeds": len(mine),
+                 "collision_steps": int(cat("collision_steps").sum()),
+                 "train_episodes": mine[0]["episodes"],
+                 "train_seconds": float(np.mean([r["seconds"] for r in mine]))}
+        entry["final_distance_mean"], entry["final_distance_sem"] = mean_sem(d)
+        entry["path_length_mean"], entry["path_length_sem"] = mean_sem(cat("path_length"))
+        if task == "circle":   # one value per run (the errors within a run are correlated)
+            per_run = [darc.radial_errors(r["test"]["paths"]).mean() for r in mine]
+            entry["tracking_error_mean"], entry["tracking_error_sem"] = mean_sem(per_run)
+        if mine[0]["heldout"] is not None:
+            held = cat("final_distance", "heldout")
+            entry["heldout_success"] = int(np.sum(held < darc.SUCCESS_RADIUS))
+            entry["heldout_n"] = len(held)
+            entry["heldout_collision_steps"] = int(cat("collision_steps", "heldout").sum())
+        if model == "search":
+            entry["rollouts_per_target"] = mine[0]["test"]["rollouts"]
+        if mine[0]["curve"]:   # the seeds' curves share their episode counts
+            curves = np.array([r["curve"] for r in mine], float)   # (seeds, points, 2)
+            episodes = curves[0, :, 0].astype(int).tolist()
+            if task == "circle":   # the seeds' mean error; successes add up like "success"
+                values, key = curves[:, :, 1].mean(0).tolist(), "tracking_error_curve"
+            else:
+                values, key = curves[:, :, 1].sum(0).astype(int).tolist(), "success_curve"
+            entry[key] = [[e, v] for e, v in zip(episodes, values)]
+            entry["history"] = [r["history"] for r in mine]   # one per seed
+        out[model] = entry
+    return out
+
+
+def markdown_table(task, summary):
+    rows = ["| model | here | paper | final distance (mm) | path length (m) | collision steps "
+            "| held-out | episodes/run | train s/run |", "|" + " --- |" * 9]
+    for model, s in summary.items():
+        here = (f"{s['tracking_error_mean'] * 1000:.2f} ± {s['tracking_error_sem'] * 1000:.2f} mm"
+                if task == "circle" else f"{s['success']}/{s['n']}")
+        held = f"{s['heldout_success']}/{s['heldout_n']}" if "heldout_n" in s else "-"
+        rows.append(f"| {model} | {here} | {PAPER_RESULTS[task].get(model, '-')} | "
+                    f"{s['final_distance_mean'] * 1000:.1f} ± {s['final_distance_sem'] * 1000:.1f}"
+                    f" | {s['path_length_mean']:.3f} ± {s['path_length_sem']:.3f} | "
+                    f"{s['collision_steps']} | {held} | {s['train_episodes']} | "
+                    f"{s['train_seconds']:.0f} |")
+    if "search" in summary:
+        rows.append("\nsearch: the cross-entropy method per target over a few held contexts "
+                    f"({summary['search']['rollouts_per_target']} rollouts per target). It sees "
+                    "each target's outcome: not a policy, but a bound on what stage 2 can get "
+                    "from this CESN.")
+    return "\n".join(rows)
+
+
+# ---------------------------------------------------------------------------------------
+# Trained models, read back
+# ---------------------------------------------------------------------------------------
+def load_trained(task, directory="results"):
+    """The models a run of `python darc.py` trained for a task, without training, as its
+    summary.json records them: {"cesn": [CESN per seed], "darc": [PPO per seed], "ppo": [...],
+    ..., "env": each model's TaskEnv options, "k": each model's decision period (None: the
+    task's), "protocol"}. Seed s of a model ran with CESN s."""
+    try:
+        with open(os.path.join(directory, "summary.json")) as f:
+            settings = json.load(f)[task]["settings"]
+        path = lambda model, s: os.path.join(directory, "models", f"{task}_{model}_seed{s}.npz")
+        seeds = range(settings["seeds"])
+        out = {"cesn": [darc.CESN.load(path("cesn", s)) for s in seeds], "env": {}, "k": {},
+               "protocol": settings["protocol"]}
+        for m in (m for m in settings["models"] if m in TRAINED):
+            out[m] = [ppo_numpy.PPO.load(path(m, s)) for s in seeds]
+            out["env"][m], out["k"][m] = settings[m]["env_kw"], settings[m]["k"]
+    except (OSError, KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"no trained models for {task!r} in {directory} ({e!r}); "
+                         f"`python darc.py {task}` writes them") from None
+    return out
+
+
+def summary_json(summary):
+    """summary.json's text: indented, with every list of numbers on one line (the training
+    histories hold one number per PPO update)."""
+    one_line = lambda m: "[" + " ".join(m.group(1).split()) + "]"
+    return re.sub(r"\[\s+([-+0-9.eE,\s]+?)\s+\]", one_line, json.dumps(summary, indent=1))
+
+
+# ---------------------------------------------------------------------------------------
+# A task's run, and the command line
+# ---------------------------------------------------------------------------------------
+def run_settings(protocol, task, quick=False, episodes=None):
+    """A protocol's settings for a task (PROTOCOLS), with --quick's or --episodes' budget."""
+    spec = json.loads(json.dumps(PROTOCOLS[protocol][task]))     # a copy (tuples as lists)
+    if quick:
+        spec["seeds"] = QUICK["seeds"]
+        spec["search"] = spec["search"] and {**spec["search"], **QUICK["search"]}
+    for model in TRAINED:
+        if model in spec and (quick or episodes):
+            spec[model]["episodes"] = episodes or QUICK["episodes"][task]
+    return spec
+
+
+def task_models(protocol, task, models=None):
+    """The models to run of those a protocol has on a task (PD, the CESN alone, the search if
+    it has one, the trained models it sets): `models`, or by default all of them but
+    ON_REQUEST. A ValueError names any of `models` the protocol does not have."""
+    spec = PROTOCOLS[protocol][task]
+    offered = [m for m in MODELS if m in ("pd", "cesn") or (m in TRAINED and m in spec)
+               or (m == "search" and spec["search"])]
+    missing = [m for m in models or () if m not in offered]
+    if missing:
+        raise ValueError(f"the {protocol!r} protocol has no {', '.join(missing)} on {task!r} "
+                         f"(it has {', '.join(offered)})")
+    return [m for m in offered if (m not in ON_REQUEST if models is None else m in models)]
+
+
+def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, models=None,
+             out="results", pool=None):
+    """Stage 1 (a CESN per seed) and the protocol's models (or those of `models` it has) on a
+    task, in the worker pool (one of 2 workers if None); writes the models, figures, GIF and
+    the task's entry of out/summary.json (its results and settings), returns (that entry,
+    runs)."""
+    if pool is None:
+        with worker_pool(2) as pool:
+            return run_task(task, protocol, quick, seeds, episodes, models, out, pool)
+    spec, t0 = run_settings(protocol, task, quick, episodes), time.perf_counter()
+    seeds, models = seeds or spec["seeds"], task_models(protocol, task, models)
+    cesn_settings = spec["cesn"]
+    first = pool.starmap(stage1, [(task, s, cesn_settings) for s in range(seeds)])
+    cesns, sets = [c for c, _, _, _ in first], first[0][1]
+    stage1_scores = {name: [scores[name] for _, _, _, scores in first]
+                     for name in sets if task != "circle"}   # the CESN alone, per seed
+    print(f"[{task}, {protocol}] {seeds} CESNs fitted in {time.perf_counter() - t0:.1f} s" + (
+        "; the CESN alone within 1 cm, per seed: " + ", ".join(
+            f"{name} {'/'.join(map(str, hits))} of {len(sets[name])}"
+            for name, hits in stage1_scores.items()) if stage1_scores else ""), flush=True)
+    directory = os.path.join(out, "models")
+    os.makedirs(directory, exist_ok=True)
+    trained = [m for m in models if m in TRAINED]
+    # The longest jobs first (by control steps), so that the workers finish together.
+    cost = lambda m: spec[m]["episodes"] * (1 if m == "ppo_k1" else 0.5)
+    jobs = [(task, m, s, cesns[s], sets, spec[m], directory)
+            for m in sorted(trained, key=cost, reverse=True) for s in range(seeds)]
+    jobs += [(task, "search", s, cesns[s], sets, spec["search"])
+             for s in range(seeds) if "search" in models]
+    jobs += [(task, "pd", 0, None, sets)] * ("pd" in models)
+    runs = pool.starmap(run_model, jobs, chunksize=1)
+    runs += [run for _, _, run, _ in first] * ("cesn" in models)
+    for seed, cesn in enumerate(cesns):    # beside the agents run_model saved
+        cesn.save(os.path.join(directory, f"{task}_cesn_seed{seed}.npz"))
+    summary = summarize(task, runs)
+    figures.save_figures(task, runs, summary, sets, out)
+    print(f"\n## {task}, protocol {protocol} ({seeds} seeds; {time.perf_counter() - t0:.0f} s)"
+          f"\n\n{markdown_table(task, summary)}\n", flush=True)
+    # What the runs computed with: each distinct environment of the workers.
+    workers = []
+    for run in runs:
+        if run["environment"] not in workers:
+            workers.append(run["environment"])
+    environment = {"pinned": all(w["pinned"] for w in workers), "workers": workers}
+    summary.update(stage1=stage1_scores, seconds=time.perf_counter() - t0,
+                   environment=environment, settings=dict(
+        protocol=protocol, seeds=seeds, cesn=cesns[0].config, feedback=cesn_settings["feedback"],
+        augment=cesn_settings["augment"], search=spec["search"], models=models,
+        **{m: spec[m] for m in trained}))
+    path, everything = os.path.join(out, "summary.json"), {}
+    if os.path.exists(path):   # one entry per task: running one task keeps the others'
+        with open(path) as f:
+            everything = json.load(f)
+    with open(path, "w") as f:
+        f.write(summary_json({**everything, task: summary}))
+    return summary, runs
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description="Reproduce the DARC paper's experiments.")
+    parser.add_argument("task", nargs="?", default="all", choices=("all", *darc.TASKS))
+    parser.add_argument("--protocol", default="ours", choices=tuple(PROTOCOLS),
+                        help="paper: the paper's method as written; ours: with the project's "
+                        "changes (default)")
+    parser.add_argument("--models", help=f"comma-separated, from {','.join(MODELS)} (default: "
+                        f"the protocol's, without {','.join(ON_REQUEST)})")
+    parser.add_argument("--quick", action="store_true", help="small budget, for smoke tests")
+    parser.add_argument("--seeds", type=int, help="training seeds per model")
+    parser.add_argument("--episodes", type=int, help="training episodes per run")
+    parser.add_argument("--out", help="directory for summary.json and the figures (default "
+                        "results/, results/paper/ for the paper protocol; quick/ inside with "
+                        "--quick)")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                        help="parallel worker processes")
+    parser.add_argument("--show-settings", action="store_true", help="print every setting "
+                        "the command would run with (protocols.py) and exit")
+    args = parser.parse_args(argv)
+    if any(v is not None and v < 1 for v in (args.seeds, args.episodes, args.workers)):
+        parser.error("--seeds, --episodes and --workers must be positive")
+    models = None if args.models is None else args.models.split(",")
+    if models is not None and (not models or not set(models) <= set(MODELS)):
+        parser.error(f"--models takes names from {', '.join(MODELS)}, got {args.models!r}")
+    tasks = list(darc.TASKS) if args.task == "all" else [args.task]
+    if args.show_settings:
+        table = {task: run_settings(args.protocol, task, args.quick, args.episodes)
+                 for task in tasks}
+        print(summary_json(table))
+        return table
+    for task in tasks:   # before anything runs
+        try:
+            task_models(args.protocol, task, models)
+        except ValueError as e:
+            parser.error(f"--models: {e}")
+    out = args.out or os.path.join("results", *["paper"] * (args.protocol == "paper"),
+                                   *["quick"] * args.quick)
+    os.makedirs(out, exist_ok=True)
+    t0 = time.perf_counter()
+    with worker_pool(args.workers) as pool:
+        print("numeric environment of the workers: "
+              + json.dumps(pool.apply(numeric_environment)), flush=True)
+        summary = {task: run_task(task, args.protocol, args.quick, args.seeds, args.episodes,
+                                  models, out, pool)[0]
+                   for task in tasks}
+    print(f"total {time.perf_counter() - t0:.0f} s; wrote "
+          f"{os.path.relpath(os.path.join(out, 'summary.json'))} and the figures")
+    return summary
+
+
+if __name__ == "__main__":
+    main()
