@@ -1,19 +1,35 @@
-"""Tests for darc-numpy. Run with `python test_darc.py` (or `pytest test_darc.py`)."""
-import json
+"""Tests for darc-numpy: `python test_darc.py` (about a minute), `python test_darc.py --slow`
+adds the end-to-end runs (the command line, both protocols, the notebook, the committed
+reaching run repeated bit for bit). `pytest test_darc.py` works too (DARC_SLOW_TESTS=1 for
+the slow ones)."""
 import os
-import shutil
-import subprocess
-import sys
-import tempfile
 
-import numpy as np
-import pytest
+# One BLAS thread: the tests' matrices are small, and a thread per core in every process
+# (pytest's, the workers', the notebook's kernel) fights over the cores.
+for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
 
-import darc
-import ppo_numpy as ppo
-import reacher2d as r2d
+import json  # noqa: E402  (after the BLAS threads)
+import shutil  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import darc  # noqa: E402
+import ppo_numpy as ppo  # noqa: E402
+import reacher2d as r2d  # noqa: E402
+from experiments import figures, reproduce  # noqa: E402
+from experiments.protocols import PROTOCOLS, QUICK  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+slow = pytest.mark.skipif(os.environ.get("DARC_SLOW_TESTS") != "1",
+                          reason="end-to-end: `python test_darc.py --slow`")
+# Where the pins select the same code on every machine (x86-64 with AVX2), runs repeat the
+# committed numbers bit for bit.
+PINS_APPLY = reproduce.X86 and "X86_V3" in reproduce.numeric_environment()["simd"]
 # The obstacle layout of the obstacle task: it lies across the direct path from the home pose
 # to many targets in the upper half of the workspace.
 OBSTACLE = r2d.Obstacle((0.15, 0.05), 0.02)
@@ -540,9 +556,10 @@ def test_rewards_to_go_and_normalised_monte_carlo_returns_by_hand():
     assert np.allclose(adv, ret - val)
 
 
-# ours' PPO settings on short runs, as the code of the committed `python darc.py` run trains
-# them on Reacher's joints (pinned numeric paths): updates, the sums of the actor's, the
-# critic's and the log std's parameters, and the sum of the mean returns.
+# ours' PPO settings (reaching DARC's, the obstacle task's, the circle's and PPO at k = 1) on
+# short runs, as the code of the committed `python darc.py` run trains them (pinned numeric
+# paths): updates, the sums of the actor's, the critic's and the log std's parameters, and the
+# sum of the mean returns.
 OURS_TRAINING = {
     "short": [3, 4.477822848123414, -12.725125171105976, -3.054346918406411, -25.8979110192972],
     "long": [4, 6.5884726781388245, -9.641045431860933, -4.003743900531655, -59.782514773698395],
@@ -550,13 +567,17 @@ OURS_TRAINING = {
     "k1": [3, 6.793051291006538, -8.535518338075903, -0.9809301676983178, 0]}
 OURS_SCRIPT = """
 import json, darc
-cesn, out = darc.fit_task_cesn("reach", n_reservoir=60), {}
-for name, task, episodes in (("short", "reach", 400), ("long", "obstacle", 60),
-                             ("track", "reach", 400), ("k1", "reach", 20)):
+from experiments.protocols import PROTOCOLS
+ours, cesn, out = PROTOCOLS["ours"], darc.fit_task_cesn("reach", n_reservoir=60), {}
+for name, task, episodes, ppo_kw in (
+        ("short", "reach", 400, ours["reach"]["darc"]["ppo_kw"]),
+        ("long", "obstacle", 60, ours["obstacle"]["darc"]["ppo_kw"]),
+        ("track", "reach", 400, ours["circle"]["darc"]["ppo_kw"]),
+        ("k1", "reach", 20, ours["reach"]["ppo_k1"]["ppo_kw"])):
     agent, history = darc.train(task, darc.target_sets(task)["test"][:8], episodes,
                                 cesn=None if name == "k1" else cesn, k=1 if name == "k1" else None,
-                                num_envs=16, log_every=0,
-                                **{**darc.PPO_CONFIGS[name], "rollout_steps": 256})
+                                num_envs=16, log_every=0, ppo_kw={**ppo_kw, "rollout_steps": 256},
+                                env_kw=None if name == "k1" else dict(action="context"))
     out[name] = [len(history), float(agent.actor.params.sum()), float(agent.critic.params.sum()),
                  float(agent.log_std.sum()),
                  sum(h["mean_return"] for h in history if h["mean_return"] == h["mean_return"])]
@@ -564,10 +585,10 @@ print(json.dumps(out))
 """
 
 
-@pytest.mark.skipif(not darc.pins_apply(), reason="the pinned paths need an x86-64 CPU with AVX2")
+@pytest.mark.skipif(not PINS_APPLY, reason="the pinned paths need an x86-64 CPU with AVX2")
 def test_ours_ppo_settings_train_bit_for_bit_as_committed():
     run = subprocess.run([sys.executable, "-c", OURS_SCRIPT], cwd=HERE, capture_output=True,
-                         text=True, timeout=120, env={**os.environ, **darc.NUMERIC_PINS})
+                         text=True, timeout=120, env={**os.environ, **reproduce.NUMERIC_PINS})
     assert run.returncode == 0, run.stderr[-2000:]
     assert json.loads(run.stdout) == OURS_TRAINING
 
@@ -738,7 +759,8 @@ def test_cesn_fits_its_input():
     u = rng.uniform(-1, 1, (20, 80, 1))
     demos = [{"context": np.zeros((80, 1)), "feedback": np.zeros((80, 0)), "input": ui,
               "trajectory": np.vstack([[0.0], ui[:-1]])} for ui in u]
-    cesn = darc.CESN(1, 0, 1, n_input=1, n_reservoir=100, spectral_radius=0.5, seed=0)
+    cesn = darc.CESN(1, 0, 1, n_input=1, n_reservoir=100, spectral_radius=0.5, ridge=1e-6,
+                     seed=0)
     cesn.fit(demos, washout=5, augment=None)
     test = rng.uniform(-1, 1, (3, 80, 1))
     cesn.reset(3)
@@ -779,17 +801,21 @@ def test_cesn_bad_input_raises(tmp_path):
 
 
 def test_a_seed_gives_one_cesn_and_two_seeds_two():
-    first, again, other = (darc.protocol_cesn("paper", "reach", s) for s in (0, 0, 1))
+    paper, ours = PROTOCOLS["paper"], PROTOCOLS["ours"]
+    first, again, other = (darc.fit_task_cesn("reach", s, **paper["reach"]["cesn"])
+                           for s in (0, 0, 1))
     assert first.n_feedback == 0 and first.config["seed"] == 0    # the paper's reaching CESN
     for name in ("W_x", "W_c", "W_b", "W_out"):
         assert np.array_equal(getattr(first, name), getattr(again, name))
         assert not np.allclose(getattr(first, name), getattr(other, name))
-    assert darc.protocol_cesn("ours", "obstacle", 1).n_feedback == 4
+    assert darc.fit_task_cesn("obstacle", 1, **ours["obstacle"]["cesn"]).n_feedback == 4
     # The reservoir is the same with any number of BLAS threads (the saved CESN keeps only
     # what fit() computed, and rebuilds W_x from the seed).
-    code = "import darc, sys; sys.stdout.write(darc.CESN(2, 4, 4, seed=3).W_x.tobytes().hex())"
+    code = ("import darc, sys; "
+            "sys.stdout.write(darc.CESN(2, 4, 4, n_reservoir=300, seed=3).W_x.tobytes().hex())")
+    threads = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
     seen = {subprocess.run([sys.executable, "-c", code], cwd=HERE, capture_output=True,
-                           text=True, env={**os.environ, **{k: n for k in darc.BLAS_THREADS}},
+                           text=True, env={**os.environ, **{k: n for k in threads}},
                            timeout=120).stdout for n in ("1", "2")}
     assert len(seen) == 1 and len(next(iter(seen))) == 2 * 8 * 300 * 300
 
@@ -845,13 +871,13 @@ def test_task_env_actions_give_the_hand_computed_contexts_and_rewards():
 def test_context_action_of_the_target_is_the_cesn_alone_and_bad_options_raise():
     cesn = darc.fit_task_cesn("reach", n_reservoir=60)
     goals = darc.target_sets("reach")["test"][:6]
-    alone = darc.evaluate(None, "reach", goals, cesn=cesn)
+    alone = darc.evaluate(darc.zero_action, "reach", goals, cesn=cesn)
     box = darc.evaluate(lambda obs: goals / darc.ARM_REACH, "reach", goals, cesn=cesn,
                         env_kw=dict(action="context"))
     assert np.allclose(box["paths"], alone["paths"], rtol=0, atol=1e-9)
     assert np.allclose(box["contexts"], goals[:, None], rtol=0, atol=1e-15)
-    # The paper's mapping is TaskEnv's default with a CESN; its box holds the whole workspace.
-    assert darc.TaskEnv("reach", goals, cesn=cesn).action == "context"
+    # The offset is TaskEnv's default with a CESN; the paper's box holds the whole workspace.
+    assert darc.TaskEnv("reach", goals, cesn=cesn).action == "offset"
     stretched = r2d.forward_kinematics(np.array([[0.7, 0.0], [-2.0, 0.0]]))
     assert np.allclose(np.linalg.norm(stretched, axis=1), darc.ARM_REACH)   # the arm's reach
     for bad, match in ((dict(action="torque"), "action must be one of"),
@@ -939,7 +965,7 @@ def test_search_with_a_grid_of_one_phase_returns_the_grids_best():
     assert np.allclose(first["contexts"][:, 25:], goals[:, None], rtol=0, atol=1e-15)
     assert not np.allclose(first["contexts"][:, :25], goals[:, None])
     # With the paper's mapping the search starts at the CESN alone, a = target / REACH.
-    alone = darc.evaluate(None, "reach", goals, cesn=cesn)["final_distance"]
+    alone = darc.evaluate(darc.zero_action, "reach", goals, cesn=cesn)["final_distance"]
     box = darc.search_contexts("reach", goals, cesn, phases=2, population=4, iterations=1,
                                env_kw=dict(action="context"))
     assert np.all(box["final_distance"] <= alone + 1e-9)
@@ -952,11 +978,12 @@ def test_search_with_a_grid_of_one_phase_returns_the_grids_best():
 def test_success_curve_is_recorded_with_the_mean_action_and_ends_at_evaluate():
     sets = darc.target_sets("reach")
     cesn = darc.fit_task_cesn("reach", n_reservoir=60)
-    run = darc.run_model("reach", "darc", 0, "ours", cesn, sets, episodes=1200)
+    settings = {**PROTOCOLS["ours"]["reach"]["darc"], "episodes": 1200}
+    run = reproduce.run_model("reach", "darc", 0, cesn, sets, settings)
     episodes, successes = np.array(run["curve"]).T
     assert len(episodes) >= 5 and np.all(np.diff(episodes) > 0) and episodes[-1] <= 1200
     assert successes[-1] == np.sum(run["test"]["final_distance"] < darc.SUCCESS_RADIUS)
-    summary = darc.summarize("reach", [run])
+    summary = reproduce.summarize("reach", [run])
     assert summary["darc"]["success_curve"][-1] == [int(episodes[-1]), summary["darc"]["success"]]
 
 
@@ -972,7 +999,7 @@ def test_increment_actions_integrate_the_context_and_extend_the_observation():
     assert np.allclose(obs[:, -1], 0.5)
     zero = darc.evaluate(lambda obs: np.zeros((4, 2)), "reach", goals, cesn=cesn,
                          env_kw=dict(action="increment", delta=0.25, time_left=True))
-    alone = darc.evaluate(None, "reach", goals, cesn=cesn)
+    alone = darc.evaluate(darc.zero_action, "reach", goals, cesn=cesn)
     assert np.allclose(zero["paths"], alone["paths"])       # a = 0 is the CESN alone here too
     for bad in (0.0, 3.0):
         with pytest.raises(ValueError, match="delta"):
@@ -999,25 +1026,23 @@ def test_focus_draws_unsolved_goals_more_and_tracks_success():
 
 
 def test_load_trained_reproduces_the_committed_reaching_success(tmp_path):
-    # Evaluated as in the run: a fresh process whose BLAS has one thread, like each worker.
+    # Evaluated as in the run: a fresh process with the pins and one BLAS thread, like a worker.
     for results in ("results", os.path.join("results", "paper")):
-        code = ("import json, numpy as np, darc, sys; t = darc.load_trained('reach', sys.argv[1]); "
+        code = ("import numpy as np, darc, sys; from experiments import reproduce; "
+                "t = reproduce.load_trained('reach', sys.argv[1]); "
                 "goals = darc.target_sets('reach')['test']; "
-                "print(sum(int(np.sum(darc.evaluate(a.act, 'reach', goals, cesn=c, "
-                "env_kw=t['env']['darc'])['final_distance'] < darc.SUCCESS_RADIUS)) "
-                "for a, c in zip(t['darc'], t['cesn'])))")
-        one = {name: "1" for name in darc.BLAS_THREADS}
+                "print(sum(darc.successes(darc.evaluate(a.act, 'reach', goals, cesn=c, "
+                "env_kw=t['env']['darc'])) for a, c in zip(t['darc'], t['cesn'])))")
         run = subprocess.run([sys.executable, "-c", code, results], cwd=HERE,
-                             capture_output=True, text=True, env={**os.environ, **one},
-                             timeout=300)
+                             capture_output=True, text=True, timeout=300)
         assert run.returncode == 0, run.stderr[-2000:]
         with open(os.path.join(HERE, results, "summary.json")) as f:
             assert int(run.stdout.split()[-1]) == json.load(f)["reach"]["darc"]["success"]
     with pytest.raises(ValueError, match="no trained models"):
-        darc.load_trained("reach", str(tmp_path))
+        reproduce.load_trained("reach", str(tmp_path))
     (tmp_path / "summary.json").write_text(json.dumps({"obstacle": {}}))   # no reaching run
     with pytest.raises(ValueError, match="no trained models for 'reach'"):
-        darc.load_trained("reach", str(tmp_path))
+        reproduce.load_trained("reach", str(tmp_path))
 
 
 def test_animate_writes_a_gif_with_the_frames_asked_for(tmp_path):
@@ -1029,36 +1054,27 @@ def test_animate_writes_a_gif_with_the_frames_asked_for(tmp_path):
                                      env_kw=dict(action="offset"))}
     assert results["darc"]["contexts"].shape == (2, 50, 2)
     assert np.allclose(results["darc"]["contexts"], goals[:, None] + 0.1)
-    n = darc.animate("reach", results, goals, str(tmp_path / "a.gif"), episodes=(0, 1), stride=5)
+    n = figures.animate("reach", results, goals, str(tmp_path / "a.gif"), episodes=(0, 1),
+                        stride=5)
     assert n == 22
     with Image.open(tmp_path / "a.gif") as gif:
         assert gif.n_frames == 22
 
 
-def test_worker_pool_gives_each_worker_its_share_of_the_cores():
-    share = str(max(1, (os.cpu_count() or 1) // 2))
-    saved = {name: os.environ.pop(name, None) for name in darc.BLAS_THREADS}
-    try:
-        with darc.worker_pool(2) as pool:
-            seen = pool.map(os.getenv, darc.BLAS_THREADS)
-        assert seen == [share] * len(darc.BLAS_THREADS)
-        assert all(name not in os.environ for name in darc.BLAS_THREADS)   # restored here
-    finally:
-        os.environ.update({k: v for k, v in saved.items() if v is not None})
-
-
-def test_numeric_pins_reach_the_workers(monkeypatch):
-    for name, value in darc.NUMERIC_PINS.items():
-        monkeypatch.setenv(name, value)
-    with darc.worker_pool(2) as pool:
-        seen = pool.apply(darc.numeric_environment)
-    assert seen["pinned"] and seen["env"]["OPENBLAS_CORETYPE"] == "Haswell"
-    assert seen["blas_core"] in (None, "Haswell")      # None: NumPy's BLAS is not OpenBLAS
-    assert not {"X86_V4", "AVX512_ICL", "AVX512_SPR"} & set(seen["simd"])
-    for name in darc.NUMERIC_PINS:
-        monkeypatch.delenv(name)
-    with darc.worker_pool(2) as pool:
-        assert not pool.apply(darc.numeric_environment)["pinned"]
+def test_workers_load_numpy_pinned_and_a_process_that_loaded_it_first_is_not():
+    with reproduce.worker_pool(2) as pool:
+        seen = pool.apply(reproduce.numeric_environment)
+    assert seen["pinned"] == PINS_APPLY
+    assert {name: seen["env"][name] for name in reproduce.NUMERIC_PINS} == reproduce.NUMERIC_PINS
+    if PINS_APPLY:   # NumPy's AVX-512 loops are off, whatever the CPU has
+        assert not {"X86_V4", "AVX512_ICL", "AVX512_SPR"} & set(seen["simd"])
+    first = ("import numpy, json; from experiments import reproduce; "
+             "print(json.dumps(reproduce.numeric_environment()))")
+    env = {k: v for k, v in os.environ.items() if k not in reproduce.NUMERIC_PINS}
+    run = subprocess.run([sys.executable, "-c", first], cwd=HERE, capture_output=True,
+                         text=True, env=env, timeout=60)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert json.loads(run.stdout)["pinned"] is False
 
 
 def _summary_without_timings(entry):
@@ -1068,81 +1084,102 @@ def _summary_without_timings(entry):
     return entry
 
 
-def test_pinned_runs_repeat_exactly_and_unpinned_runs_say_so(tmp_path):
-    env = {k: v for k, v in os.environ.items() if k not in darc.NUMERIC_PINS}
-
-    def reach(name, *extra):
-        out = tmp_path / name
-        run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", "--models",
-                              "cesn,darc", "--out", str(out), *extra], cwd=HERE, env=env,
-                             capture_output=True, text=True, timeout=300)
-        assert run.returncode == 0, run.stderr[-2000:]
-        assert run.stdout.startswith("numeric environment: {")     # the log's first line
-        return json.loads((out / "summary.json").read_text())["reach"]
-    first, second, unpinned = reach("a"), reach("b"), reach("c", "--unpinned")
-    assert _summary_without_timings(first) == _summary_without_timings(second)
-    for entry, pinned in ((first, darc.pins_apply()), (unpinned, False)):
-        assert entry["environment"]["pinned"] == pinned
-        assert all(w["pinned"] == pinned for w in entry["environment"]["workers"])
-    assert first["environment"]["numpy"] == np.__version__
-
-
-def test_darc_all_quick_runs_end_to_end(tmp_path):
-    # The README's main command at its smoke-test budget, in a fresh process.
+def test_the_command_runs_a_task_end_to_end_and_refuses_what_a_protocol_lacks(tmp_path):
+    # The README's main command on one task at a small budget, in a fresh process.
     out = tmp_path / "results"
-    run = subprocess.run([sys.executable, "darc.py", "all", "--quick", "--out", str(out)],
-                         cwd=HERE, capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, run.stderr[-2000:]
-    summary = json.loads((out / "summary.json").read_text())
-    assert set(summary) == {"reach", "obstacle", "circle"}
-    keys = {"success", "n", "final_distance_mean", "final_distance_sem", "path_length_mean",
-            "path_length_sem", "collision_steps", "train_episodes", "train_seconds"}
-    for task, models in summary.items():
-        for model in ("pd", "cesn", "darc", "ppo") + ("search",) * (task != "circle"):
-            assert keys <= set(models[model]), (task, model)
-        assert models["pd"]["n"] == (1 if task == "circle" else 64)
-        assert "ppo_k1" not in models     # trained only on request
-        for model in ("darc", "ppo"):
-            curve = "tracking_error_curve" if task == "circle" else "success_curve"
-            assert len(models[model][curve]) >= 1, (task, model)
-    assert summary["reach"]["darc"]["heldout_n"] == 64
-    assert summary["obstacle"]["search"]["rollouts_per_target"] == 8
-    assert "tracking_error_sem" in summary["circle"]["darc"]
-    for task, models in summary.items():   # every PPO update's std, KL and policy steps
-        for model in ("darc", "ppo"):
-            (history,) = models[model]["history"]
-            assert set(history) == set(darc.HISTORY) and len(set(map(len, history.values()))) == 1
-            assert np.all(np.diff(history["episodes"]) >= 0)
-            assert all(s > 0 for s in history["std"])
-        assert models["environment"]["pinned"] == darc.pins_apply()
-    assert len(list(out.glob("*.png"))) == 12 and len(list(out.glob("*.gif"))) == 3
-    for task in summary:   # every trained model is kept, and loads without training
-        trained = darc.load_trained(task, str(out))
-        assert all(len(trained[m]) == 1 for m in ("darc", "ppo"))
-    assert "| darc |" in run.stdout
-    bad = subprocess.run([sys.executable, "darc.py", "reach", "--episodes", "0"], cwd=HERE,
-                         capture_output=True, text=True)
-    assert bad.returncode != 0 and "must be positive" in bad.stderr
-
-
-def test_paper_protocol_quick_run_records_its_settings_and_models_choose(tmp_path):
-    out = tmp_path / "paper"
-    run = subprocess.run([sys.executable, "darc.py", "all", "--quick", "--protocol", "paper",
+    run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", "--episodes", "200",
                           "--out", str(out)], cwd=HERE, capture_output=True, text=True,
                          timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
-    summary = json.loads((out / "summary.json").read_text())
-    for task, entry in summary.items():
-        settings = entry["settings"]
-        assert settings["protocol"] == "paper" and entry["seconds"] > 0
-        assert set(entry) >= {"pd", "cesn", "darc", "ppo"} and "ppo_k1" not in entry
-        assert settings["darc"]["env_kw"] == {"action": "context"}
-        assert settings["ppo"]["ppo_kw"]["epochs"] == 100
-        assert settings["darc"]["ppo_kw"]["rollout_steps"] == 2000
-        assert settings["augment"] == (None if task == "reach" else "paper")
-        assert settings["feedback"] == (task != "reach")
-        assert darc.load_trained(task, str(out))["protocol"] == "paper"
-        assert settings["ppo"]["episodes"] == darc.QUICK["episodes"][task]   # not the paper's
+    assert run.stdout.startswith("numeric environment of the workers: {")
+    assert "| darc |" in run.stdout
+    entry = json.loads((out / "summary.json").read_text())["reach"]
+    keys = {"success", "n", "final_distance_mean", "final_distance_sem", "path_length_mean",
+            "path_length_sem", "collision_steps", "train_episodes", "train_seconds"}
+    for model in ("pd", "cesn", "search", "darc", "ppo"):
+        assert keys <= set(entry[model]), model
+    assert "ppo_k1" not in entry                           # trained only on request
+    assert entry["darc"]["heldout_n"] == 64 and entry["search"]["rollouts_per_target"] == 8
+    for model in ("darc", "ppo"):    # every PPO update's std, KL and policy steps
+        (history,) = entry[model]["history"]
+        assert set(history) == set(reproduce.HISTORY)
+        assert len(set(map(len, history.values()))) == 1
+        assert np.all(np.diff(history["episodes"]) >= 0) and all(s > 0 for s in history["std"])
+        assert len(entry[model]["success_curve"]) >= 1
+    assert entry["environment"]["pinned"] == PINS_APPLY
+    assert all(w["pinned"] == PINS_APPLY for w in entry["environment"]["workers"])
+    assert entry["settings"]["darc"]["env_kw"] == PROTOCOLS["ours"]["reach"]["darc"]["env_kw"]
+    assert len(list(out.glob("*.png"))) == 4 and (out / "reach.gif").exists()
+    trained = reproduce.load_trained("reach", str(out))     # every trained model is kept
+    assert all(len(trained[m]) == 1 for m in ("cesn", "darc", "ppo"))
+    # what a protocol does not have, or a bad number, is refused before anything runs
+    for bad, says in ((["reach", "--models", "darc,sac"], "--models"),
+                      (["reach", "--models", ""], "--models"),
+                      (["reach", "--protocol", "mine"], "--protocol"),
+                      (["circle", "--models", "search"], "no search on 'circle'"),
+                      (["--protocol", "paper", "--models", "ppo_k1"], "--models"),
+                      (["reach", "--episodes", "0"], "must be positive")):
+        run = subprocess.run([sys.executable, "darc.py", "--quick", *bad, "--out",
+                              str(tmp_path / "refused")], cwd=HERE, capture_output=True,
+                             text=True, timeout=60)
+        assert run.returncode != 0 and says in run.stderr, (bad, run.stderr[-500:])
+        assert not (tmp_path / "refused").exists()
+
+
+@slow
+def test_pinned_runs_repeat_exactly(tmp_path):
+    def reach(name):
+        out = tmp_path / name
+        run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", "--models",
+                              "cesn,darc", "--out", str(out)], cwd=HERE,
+                             capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr[-2000:]
+        return json.loads((out / "summary.json").read_text())["reach"]
+    first, second = reach("a"), reach("b")
+    assert _summary_without_timings(first) == _summary_without_timings(second)
+    assert first["environment"]["workers"][0]["numpy"] == np.__version__
+
+
+@slow
+@pytest.mark.skipif(not PINS_APPLY, reason="the pinned paths need an x86-64 CPU with AVX2")
+def test_the_committed_reaching_run_repeats_bit_for_bit(tmp_path):
+    # `python darc.py reach` as committed in results/: every result, curve and PPO history.
+    run = subprocess.run([sys.executable, "darc.py", "reach", "--out", str(tmp_path)], cwd=HERE,
+                         capture_output=True, text=True, timeout=1200)
+    assert run.returncode == 0, run.stderr[-2000:]
+    got = json.loads((tmp_path / "summary.json").read_text())["reach"]
+    with open(os.path.join(HERE, "results", "summary.json")) as f:
+        committed = json.load(f)["reach"]
+    for model in ("pd", "cesn", "search", "darc", "ppo", "stage1"):
+        want = _summary_without_timings(committed[model])
+        assert _summary_without_timings(got[model]) == want, model
+
+
+@slow
+def test_every_task_of_both_protocols_runs_quick(tmp_path):
+    for protocol in ("ours", "paper"):
+        out = tmp_path / protocol
+        run = subprocess.run([sys.executable, "darc.py", "all", "--quick", "--protocol",
+                              protocol, "--out", str(out)], cwd=HERE, capture_output=True,
+                             text=True, timeout=600)
+        assert run.returncode == 0, run.stderr[-2000:]
+        summary = json.loads((out / "summary.json").read_text())
+        assert set(summary) == {"reach", "obstacle", "circle"}
+        for task, entry in summary.items():
+            settings = entry["settings"]
+            assert settings["protocol"] == protocol and entry["seconds"] > 0
+            assert set(entry) >= {"pd", "cesn", "darc", "ppo"} and "ppo_k1" not in entry
+            assert ("search" in entry) == (task != "circle")
+            assert entry["pd"]["n"] == (1 if task == "circle" else 64)
+            spec = PROTOCOLS[protocol][task]
+            assert settings["darc"]["env_kw"] == spec["darc"]["env_kw"]
+            assert settings["augment"] == spec["cesn"]["augment"]
+            assert settings["ppo"]["episodes"] == QUICK["episodes"][task]   # not the protocol's
+            curve = "tracking_error_curve" if task == "circle" else "success_curve"
+            assert len(entry["darc"][curve]) >= 1
+            assert reproduce.load_trained(task, str(out))["protocol"] == protocol
+        assert "tracking_error_sem" in summary["circle"]["darc"]
+        assert len(list(out.glob("*.png"))) == 12 and len(list(out.glob("*.gif"))) == 3
     # --models runs only what it names, the models on request included
     only = tmp_path / "only"
     run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", "--models",
@@ -1150,9 +1187,9 @@ def test_paper_protocol_quick_run_records_its_settings_and_models_choose(tmp_pat
                          text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
     reach = json.loads((only / "summary.json").read_text())["reach"]
-    assert {m for m in reach if m in darc.MODELS} == {"cesn", "darc", "ppo_k1"}
+    assert {m for m in reach if m in reproduce.MODELS} == {"cesn", "darc", "ppo_k1"}
     assert reach["settings"]["models"] == ["cesn", "darc", "ppo_k1"]
-    assert set(darc.load_trained("reach", str(only))) >= {"darc", "ppo_k1"}
+    assert set(reproduce.load_trained("reach", str(only))) >= {"darc", "ppo_k1"}
     # a model without a picture of its own (the search) gets the GIF and the figures
     search = tmp_path / "search"
     run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", "--models", "search",
@@ -1160,33 +1197,23 @@ def test_paper_protocol_quick_run_records_its_settings_and_models_choose(tmp_pat
                          timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
     assert (search / "reach.gif").exists() and (search / "reach_trajectories.png").exists()
-    # what a protocol does not have is refused before anything runs
-    for bad in (["reach", "--models", "darc,sac"], ["reach", "--models", ""],
-                ["reach", "--protocol", "mine"], ["circle", "--models", "search"],
-                ["--protocol", "paper", "--models", "ppo_k1"]):
-        run = subprocess.run([sys.executable, "darc.py", "--quick", *bad, "--out",
-                              str(tmp_path / "refused")], cwd=HERE, capture_output=True,
-                             text=True, timeout=60)
-        assert run.returncode != 0 and ("--models" in run.stderr or "--protocol" in run.stderr)
-        assert not (tmp_path / "refused").exists()
-    assert "no search on 'circle'" in subprocess.run(
-        [sys.executable, "darc.py", "circle", "--models", "search"], cwd=HERE,
-        capture_output=True, text=True, timeout=60).stderr
 
 
-def test_show_settings_prints_every_setting_whole():
+def test_show_settings_prints_the_protocols_literal():
     run = subprocess.run([sys.executable, "darc.py", "reach", "--show-settings"], cwd=HERE,
                          capture_output=True, text=True, timeout=60)
     assert run.returncode == 0, run.stderr[-2000:]
-    table = json.loads(run.stdout[run.stdout.index("{\n"):])["reach"]
-    darc_ppo = table["darc"]["ppo_kw"]
-    assert darc_ppo["epochs"] == 30 and darc_ppo["clip"] == 0.2     # "short" over the defaults
-    assert table["ppo"]["ppo_kw"]["init_log_std"] == -4.0           # the baseline's own
+    table = json.loads(run.stdout)["reach"]
+    assert table == json.loads(json.dumps(PROTOCOLS["ours"]["reach"]))
+    assert table["darc"]["ppo_kw"]["epochs"] == 30 and table["ppo"]["ppo_kw"]["init_log_std"] == -4
     assert table["cesn"]["n_reservoir"] == 600 and table["darc"]["env_kw"]["focus"] == 0.9
-    agent = ppo.PPO(3, 2, **darc_ppo)      # whole: every PPO argument but the sizes and seed
-    assert set(agent.config) == set(darc_ppo) | {"obs_dim", "act_dim", "seed"}
+    quick = reproduce.run_settings("paper", "obstacle", quick=True)
+    assert quick["seeds"] == 1 and quick["darc"]["episodes"] == QUICK["episodes"]["obstacle"]
+    assert quick["search"] == {"phases": 4, **QUICK["search"]}
+    assert PROTOCOLS["paper"]["obstacle"]["darc"]["episodes"] == 50_000     # left as it is
 
 
+@slow
 def test_demo_notebook_runs_headless_in_quick_mode(tmp_path):
     import nbclient   # from requirements-dev.txt
     import nbformat
@@ -1212,5 +1239,10 @@ def test_demo_notebook_runs_headless_in_quick_mode(tmp_path):
     assert len(pictures) == 2            # the three tasks' trajectories and your own target
     assert os.path.getsize(os.path.join(HERE, "demo.ipynb")) <= 1_000_000   # as committed
 
+
 if __name__ == "__main__":
-    sys.exit(pytest.main([__file__, "-q"] + sys.argv[1:]))
+    args = sys.argv[1:]
+    if "--slow" in args:     # read by `slow` when pytest imports this file
+        args.remove("--slow")
+        os.environ["DARC_SLOW_TESTS"] = "1"
+    sys.exit(pytest.main([__file__, "-q", "-p", "no:cacheprovider"] + args))

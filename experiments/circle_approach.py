@@ -8,11 +8,20 @@ after them). Errors are the mean radial error of the first 30 steps and of the 2
 import os
 import sys
 
-import numpy as np
-
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-import darc  # noqa: E402  (the project's root, one folder up)
+# First: reproduce sets the numeric pins before NumPy loads, so they apply in this process.
+from experiments import reproduce  # noqa: E402, F401  (the project's root, one folder up)
+
+import numpy as np  # noqa: E402
+
+import darc  # noqa: E402
 import reacher2d as r2d  # noqa: E402
+
+# The CESN the record's table was measured with: 300 units (the circle's own, protocols.py's,
+# has 600), spectral radius 0.5, leak 1, scales 0.3, ridge 1; feedback and the relabelled
+# augmentation (darc.fit_task_cesn's defaults).
+CESN = dict(n_reservoir=300, spectral_radius=0.5, leak=1.0, context_scale=0.3,
+            feedback_scale=0.3, ridge=1.0)
 
 
 def approach_search(cesn, goal, seed=0):
@@ -20,7 +29,7 @@ def approach_search(cesn, goal, seed=0):
     best plan's (mean, first 30, after) radial errors."""
     found = darc.search_contexts("circle", goal, cesn, phases=3, hold=2, population=32,
                                  iterations=12, seed=seed, init_std=0.7)
-    e = darc.tracking_errors(found["paths"])[0]
+    e = darc.radial_errors(found["paths"])[0]
     return e.mean(), e[:30].mean(), e[30:].mean()
 
 
@@ -34,9 +43,10 @@ if __name__ == "__main__":
         pd = {n: darc.evaluate_pd("obstacle", sets[n]) for n in ("train", "test")}
         pd_cells = [f"{np.sum(p['final_distance'] < 0.01)}/{len(p['final_distance'])}, "
                     f"{p['collision_steps'].sum()}" for p in pd.values()]
-        cesn = darc.fit_task_cesn("circle", 0)
-        alone = darc.evaluate(None, "obstacle", sets["test"], cesn=cesn)
-        e = darc.tracking_errors(darc.evaluate(None, "circle", goal, cesn=cesn)["paths"])[0]
+        cesn = darc.fit_task_cesn("circle", 0, **CESN)
+        alone = darc.evaluate(darc.zero_action, "obstacle", sets["test"], cesn=cesn)
+        e = darc.radial_errors(darc.evaluate(darc.zero_action, "circle", goal,
+                                             cesn=cesn)["paths"])[0]
         mm = lambda v: f"{v * 1000:.1f}"
         print(f"| {speed} | {pd_cells[0]} | {pd_cells[1]} | "
               f"{np.sum(alone['final_distance'] < 0.01)}/64 | {mm(e.mean())}, {mm(e[:30].mean())},"

@@ -10,10 +10,13 @@ chatter: the share of steps whose action change reverses the last one's by more 
 import os
 import sys
 
-import numpy as np
-
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-import darc  # noqa: E402  (the project's root, one folder up)
+# First: reproduce sets the numeric pins before NumPy loads, so they apply in this process.
+from experiments import reproduce  # noqa: E402, F401  (the project's root, one folder up)
+
+import numpy as np  # noqa: E402
+
+import darc  # noqa: E402
 import reacher2d as r2d  # noqa: E402
 
 

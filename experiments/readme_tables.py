@@ -10,8 +10,10 @@ import os
 import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-import darc  # noqa: E402  (the project's root, one folder up)
-import search_bound  # noqa: E402  (beside this script)
+from experiments import reproduce, search_bound  # noqa: E402  (the project's root, one up)
+from experiments.protocols import PAPER_RESULTS, PROTOCOLS  # noqa: E402
+
+import darc  # noqa: E402
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 
@@ -32,9 +34,9 @@ def comparison_table(task, summaries):
     names = list(summaries)
     rows = ["| model | the paper | " + " | ".join(f"`--protocol {p}`" for p in names) + " |",
             "|" + " --- |" * (2 + len(names))]
-    for model in darc.MODELS + ("tight",):
+    for model in reproduce.MODELS + ("tight",):
         if any(model in summaries[p] for p in names):
-            rows.append(f"| {model} | {darc.PAPER[task].get(model, '-')} | "
+            rows.append(f"| {model} | {PAPER_RESULTS[task].get(model, '-')} | "
                         + " | ".join(cell(summaries[p].get(model)) for p in names) + " |")
     return "\n".join(rows)
 
@@ -45,7 +47,7 @@ TIGHT = {"reach": (2, 32, 20), "obstacle": (10, 32, 20)}   # phases, population,
 def tight_bound(rows, protocol, task):
     """The tight search's entry in summary.json's format (success, n, held-out), summed over
     the seeds it ran for, with the protocol's CESN size (None if it has not run)."""
-    cesn = darc.cesn_config(protocol, task)
+    cesn = PROTOCOLS[protocol][task]["cesn"]
     own = (protocol, task, cesn["n_reservoir"], cesn["ridge"], search_bound.JOINTS)
     mine = [r for r in map(search_bound.with_defaults, rows)
             if (r["protocol"], r["task"], r["n_reservoir"], r["ridge"], r["joints"]) == own

@@ -14,16 +14,22 @@ import os
 import sys
 import time
 
-import numpy as np
-
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-import darc  # noqa: E402  (the project's root, one folder up)
-from sweep_stage2 import JOINTS  # noqa: E402  (beside this script)
+# First: reproduce sets the numeric pins before NumPy loads (in this process and the workers).
+from experiments import reproduce  # noqa: E402  (the project's root, one folder up)
+from experiments.protocols import PROTOCOLS  # noqa: E402
+from experiments.sweep_stage2 import JOINTS  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+import darc  # noqa: E402
 
 
 def job(protocol, task, seed, part, phases, population, iterations, cesn_kw, action):
     t0 = time.perf_counter()
-    cesn = darc.protocol_cesn(protocol, task, seed, **cesn_kw)
+    # The seed's CESN as the protocol's runs fit it (its settings for the task), with cesn_kw's
+    # changes.
+    cesn = darc.fit_task_cesn(task, seed, **{**PROTOCOLS[protocol][task]["cesn"], **cesn_kw})
     found = darc.search_contexts(task, darc.target_sets(task)[part], cesn, phases=phases,
                                  population=population, iterations=iterations, seed=seed,
                                  env_kw=dict(action=action))
@@ -67,7 +73,7 @@ def table(rows):
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("protocol", choices=tuple(darc.PROTOCOLS))
+    parser.add_argument("protocol", choices=tuple(PROTOCOLS))
     parser.add_argument("task", choices=("reach", "obstacle"))
     parser.add_argument("log")
     parser.add_argument("--seeds", type=int, default=None, help="default: the protocol's")
@@ -79,13 +85,12 @@ if __name__ == "__main__":
     parser.add_argument("--action", default="offset", choices=("offset", "context"),
                         help="what a held action sets (darc.TaskEnv's action; default offset)")
     args = parser.parse_args()
-    darc.pin_numeric_paths()
-    seeds = args.seeds or darc.PROTOCOLS[args.protocol][args.task]["seeds"]
+    seeds = args.seeds or PROTOCOLS[args.protocol][args.task]["seeds"]
     strengths = [tuple(int(v) for v in s.split(",")) for s in args.strength]
     jobs = [(args.protocol, args.task, seed, part, *st, args.cesn, args.action)
             for st in strengths for seed in range(args.first_seed, seeds)
             for part in ("test", "heldout")]
-    with darc.worker_pool(2) as pool:
+    with reproduce.worker_pool(2) as pool:
         for out in pool.imap_unordered(run_job, jobs):      # logged as each search ends
             with open(args.log, "a") as f:
                 f.write(json.dumps(out) + "\n")

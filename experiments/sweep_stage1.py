@@ -5,16 +5,28 @@ collision steps) to a JSON-lines log, then print the log's table for the configs
 
     python experiments/sweep_stage1.py TASK LOG CONFIG [CONFIG ...] [--seeds N]
 
-A config is a protocol's CESN with changes (CONFIGS)."""
-import argparse
+A config is a protocol's stage-1 base (BASE) with changes (CONFIGS)."""
 import os
 import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-import darc  # noqa: E402  (the project's root, one folder up)
-from sweep_stage2 import JOINTS, run_logged  # noqa: E402  (beside this script)
+# First: reproduce sets the numeric pins before NumPy loads (in this process and the workers).
+from experiments import reproduce  # noqa: E402, F401  (the project's root, one folder up)
+from experiments.protocols import PROTOCOLS  # noqa: E402
+from experiments.sweep_stage2 import JOINTS, sweep_main  # noqa: E402
+
+import darc  # noqa: E402
 
 SETS = ("train", "interp", "test", "heldout")
+# The CESN settings a config changes, one set per protocol for both tasks: those the log's rows
+# (results/sweeps/stage1_reacher.jsonl) were measured from, not protocols.py's per-task ones,
+# which were chosen from these rows (ours' obstacle CESN is "ours_ridge0.1" here, the paper's
+# reaching CESN "paper_leak0.2_radius0.95_ridge1e-06_600"), so that a config's name keeps its
+# rows' meaning. The CESN's inputs (feedback) and augmentation are the protocol's for the task.
+BASE = {"ours": dict(n_reservoir=600, spectral_radius=0.5, leak=1.0, context_scale=0.3,
+                     feedback_scale=0.3, ridge=1.0),
+        "paper": dict(n_reservoir=300, spectral_radius=0.5, leak=1.0, context_scale=0.3,
+                      feedback_scale=0.3, ridge=1.0)}
 # name: protocol, and what changes: CESN settings (cesn), its inputs (feedback) or augmentation.
 CONFIGS = {
     "ours": dict(protocol="ours"),
@@ -52,16 +64,23 @@ CONFIGS = {
 }
 
 
+def cesn_settings(config, task):
+    """darc.fit_task_cesn's settings for a config on a task: the protocol's inputs and
+    augmentation for the task (unless the config changes them), its BASE and the config's
+    CESN changes."""
+    spec = PROTOCOLS[config["protocol"]][task]["cesn"]
+    return {"feedback": config.get("feedback", spec["feedback"]),
+            "augment": config.get("augment", spec["augment"]),
+            **BASE[config["protocol"]], **config.get("cesn", {})}
+
+
 def job(task, name, seed):
-    c, sets = CONFIGS[name], darc.target_sets(task)
-    spec = darc.PROTOCOLS[c["protocol"]][task]
-    cesn = darc.fit_task_cesn(task, seed, feedback=c.get("feedback", spec["feedback"]),
-                              augment=c.get("augment", spec["augment"]),
-                              **darc.cesn_config(c["protocol"], **c.get("cesn", {})))
+    sets = darc.target_sets(task)
+    cesn = darc.fit_task_cesn(task, seed, **cesn_settings(CONFIGS[name], task))
     out = {"task": task, "config": name, "seed": seed, "joints": JOINTS}
     for s in SETS:
-        result = darc.evaluate(None, task, sets[s], cesn=cesn)
-        out[s] = darc.test_score(task, result)
+        result = darc.evaluate(darc.zero_action, task, sets[s], cesn=cesn)   # the CESN alone
+        out[s] = darc.successes(result)
         out[s + "_collision_steps"] = int(result["collision_steps"].sum())
     return out
 
@@ -87,12 +106,4 @@ def table(task, rows, names):
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("task", choices=("reach", "obstacle"))
-    parser.add_argument("log")
-    parser.add_argument("configs", nargs="+", choices=tuple(CONFIGS))
-    parser.add_argument("--seeds", type=int, default=4)
-    args = parser.parse_args()
-    darc.pin_numeric_paths()
-    jobs = [(args.task, name, s) for name in args.configs for s in range(args.seeds)]
-    print(table(args.task, run_logged(run_job, jobs, args.log), args.configs))
+    sweep_main(__doc__.splitlines()[0], ("reach", "obstacle"), CONFIGS, run_job, table)

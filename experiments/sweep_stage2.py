@@ -5,21 +5,25 @@ JSON-lines log as it ends, then print the log's table for the configs asked for.
     python experiments/sweep_stage2.py TASK LOG CONFIG [CONFIG ...] [--seeds N]
 
 A config is one model of a protocol with some of its settings changed (CONFIGS); the run is
-darc.run_model's, so a config without changes is the protocol's own model."""
+reproduce.run_model's, so a config without changes is the protocol's own model."""
 import argparse
 import json
 import os
 import sys
 
-import numpy as np
-
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-import darc  # noqa: E402  (the project's root, one folder up)
+# First: reproduce sets the numeric pins before NumPy loads (in this process and the workers).
+from experiments import reproduce  # noqa: E402  (the project's root, one folder up)
+from experiments.protocols import PAPER_PPO  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+import darc  # noqa: E402
 
 JOINTS = "reacher"   # what a logged row's "joints" says: Reacher-v5's (older rows: "light")
 
-# The paper's PPO numbers (darc.PPO_CONFIGS["ppo_pytorch"]) completed by Spinning Up's PPO
-# (spinup/algos/pytorch/ppo) instead: 64 x 64 tanh, gamma 0.99, GAE lambda 0.97, a learned log
+# The paper's PPO numbers completed by Spinning Up's PPO (spinup/algos/pytorch/ppo) instead of
+# PPO-PyTorch (protocols.PAPER_PPO): 64 x 64 tanh, gamma 0.99, GAE lambda 0.97, a learned log
 # std from -0.5, the policy's steps stopped once the approximate KL passes 1.5 x 0.01, the
 # critic fitting rewards-to-go with a plain mean squared error (vf_coef 2 turns
 # 0.5 vf_coef (V - R)^2 into it), PyTorch's Adam epsilon and float32; no learning-rate
@@ -34,12 +38,13 @@ SPINNING_UP = dict(hidden=(64, 64), rollout_steps=2000, epochs=100, minibatch_si
 PAPER_CLEANRL = dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size=2000,
                      gamma=0.99, gae_lambda=0.95, lr_actor=1e-3, lr_critic=1e-4,
                      init_log_std=-0.5, dtype="float32")
-READINGS = {"spinning_up": SPINNING_UP, "ppo_pytorch": darc.PPO_CONFIGS["ppo_pytorch"],
+READINGS = {"spinning_up": SPINNING_UP, "ppo_pytorch": PAPER_PPO,
             "paper_cleanrl": PAPER_CLEANRL}
 
 # name: protocol and model, and what changes (episodes, or scale times the protocol's; TaskEnv
-# options env, PPO settings ppo, CESN settings cesn). Each is relative to the protocol as it
-# stands when run: the log's rows say when (its "joints"; the research record, the commit).
+# options env, PPO settings replaced whole by ppo_settings and entries changed by ppo, CESN
+# settings cesn; config_settings applies them). Each is relative to the protocol as it stands
+# when run: the log's rows say when (its "joints"; the research record, the commit).
 CONFIGS = {
     "darc": dict(protocol="ours", model="darc"),
     # The CESN: its ridge and size.
@@ -100,7 +105,7 @@ CONFIGS = {
     # On Reacher's joints: the paper's reaching DARC with the slow CESNs stage 1 chose there.
     **{f"paper_darc_slow{n}": dict(protocol="paper", model="darc", cesn=dict(
         n_reservoir=n, leak=0.2, spectral_radius=0.95, ridge=1e-6)) for n in (600, 1000)},
-    # The paper's PPO completed by each of its two likely references (darc.PPO_CONFIGS), at
+    # The paper's PPO completed by each of its two likely references (READINGS), at
     # 64 x 64 (the references') and 32 x 32, DARC and the torque baseline, at 15,000 episodes.
     **{f"paper_{model}_15k_{ref}{tag}": dict(protocol="paper", model=model, episodes=15_000,
                                               ppo_settings=READINGS[ref], ppo=width)
@@ -109,23 +114,38 @@ CONFIGS = {
 }
 
 
+def config_settings(config, spec):
+    """A config's model settings, as reproduce.run_model takes them: the protocol's entry for
+    the model (spec: reproduce.run_settings' copy), its PPO settings replaced whole by the
+    config's ppo_settings if it has them, then the entries of ppo and env changed, and the
+    config's episodes (or scale times the protocol's)."""
+    settings = spec[config["model"]]
+    if "ppo_settings" in config:
+        settings["ppo_kw"] = dict(config["ppo_settings"])
+    settings["ppo_kw"].update(config.get("ppo", {}))
+    settings["env_kw"].update(config.get("env", {}))
+    settings["episodes"] = (config.get("episodes")
+                            or int(config.get("scale", 1) * settings["episodes"]))
+    return settings
+
+
 def job(task, name, seed):
     c = CONFIGS[name]
-    cesn = (darc.protocol_cesn(c["protocol"], task, seed, **c.get("cesn", {}))
+    spec = reproduce.run_settings(c["protocol"], task)
+    # DARC's CESN: the protocol's for the task, with the config's changes (the torque
+    # baseline has none).
+    cesn = (darc.fit_task_cesn(task, seed, **{**spec["cesn"], **c.get("cesn", {})})
             if c["model"] == "darc" else None)
-    episodes = c.get("episodes") or int(c.get("scale", 1) * darc.model_settings(
-        c["protocol"], task, c["model"])["episodes"])
-    run = darc.run_model(task, c["model"], seed, c["protocol"], cesn, darc.target_sets(task),
-                         episodes=episodes, env_kw=c.get("env"), ppo_kw=c.get("ppo"),
-                         ppo_settings=c.get("ppo_settings"))
-    s = darc.summarize(task, [run])[c["model"]]
+    run = reproduce.run_model(task, c["model"], seed, cesn, darc.target_sets(task),
+                              config_settings(c, spec))
+    s = reproduce.summarize(task, [run])[c["model"]]
     out = {"task": task, "config": name, "seed": seed, "joints": JOINTS,
            "episodes": run["episodes"],
            "seconds": round(run["seconds"], 1), "test_collision_steps": s["collision_steps"],
            "final_std": run["history"]["std"][-1],
            "max_approx_kl": max(run["history"]["approx_kl"]), "curve": run["curve"]}
     if task == "circle":   # the mean radial error, and that of the approach and after it
-        e = darc.tracking_errors(run["test"]["paths"])[0]
+        e = darc.radial_errors(run["test"]["paths"])[0]
         return {**out, "test": s["tracking_error_mean"], "heldout": None,
                 "first30": float(e[:30].mean()), "after30": float(e[30:].mean())}
     return {**out, "test": s["success"], "heldout": s["heldout_success"],
@@ -139,7 +159,7 @@ def run_job(args):     # imap_unordered passes one argument
 def run_logged(run_job, jobs, log):
     """Run the jobs two at a time, appending each one's result to the JSON-lines log as it
     ends; return every row of the log."""
-    with darc.worker_pool(2) as pool:
+    with reproduce.worker_pool(2) as pool:
         for out in pool.imap_unordered(run_job, jobs):
             with open(log, "a") as f:
                 f.write(json.dumps(out) + "\n")
@@ -176,13 +196,19 @@ def table(task, rows, names):
     return "\n".join(out)
 
 
-if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("task", choices=tuple(darc.TASKS))
+def sweep_main(description, tasks, configs, run_job, table):
+    """The sweeps' command line, TASK LOG CONFIG [CONFIG ...] [--seeds N] (this script's and
+    sweep_stage1.py's): every config with seeds 0 to N - 1, run by run_logged, then the log's
+    table of those configs."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("task", choices=tasks)
     parser.add_argument("log")
-    parser.add_argument("configs", nargs="+", choices=tuple(CONFIGS))
+    parser.add_argument("configs", nargs="+", choices=tuple(configs))
     parser.add_argument("--seeds", type=int, default=4)
     args = parser.parse_args()
-    darc.pin_numeric_paths()
     jobs = [(args.task, name, s) for name in args.configs for s in range(args.seeds)]
     print(table(args.task, run_logged(run_job, jobs, args.log), args.configs))
+
+
+if __name__ == "__main__":
+    sweep_main(__doc__.splitlines()[0], tuple(darc.TASKS), CONFIGS, run_job, table)
