@@ -349,11 +349,12 @@ class TaskEnv:
     """num_envs arms doing one task, as a vector env that ppo_numpy.PPO.learn accepts.
 
     With a CESN (DARC) the action a in [-1, 1]^2 sets the CESN's context as `action` says
-    (ACTIONS; default "offset", where a = 0 is the CESN alone), held for k control steps while the CESN drives the arm with its torque outputs.
-    Without one (the PPO baseline) the action is the torque, held for k steps. The observation
-    is the paper's state [cos q, sin q, q, qdot, p_target, p_tip] (reacher2d's order), plus the
-    offset for "increment" and the share of the episode left (time_left). A decision's reward
-    is the task's reward summed over its k steps. Episodes end at the task's horizon (terminated:
+    (ACTIONS; default "offset", where a = 0 is the CESN alone), held for k control steps while
+    the CESN drives the arm with its torque outputs. Without one (the PPO baseline) the action
+    is the torque, held for k steps. The observation is the paper's state [cos q, sin q, q,
+    qdot, p_target, p_tip] (reacher2d's order), plus the offset for "increment" and the share
+    of the episode left (time_left). A decision's reward is the task's reward summed over its
+    k steps. Episodes end at the task's horizon (terminated:
     it pays the terminal reward there) and restart at once with a new target (same-step
     autoreset, the last observation in info["final_obs"]).
 

@@ -978,7 +978,7 @@ def test_search_with_a_grid_of_one_phase_returns_the_grids_best():
 def test_success_curve_is_recorded_with_the_mean_action_and_ends_at_evaluate():
     sets = darc.target_sets("reach")
     cesn = darc.fit_task_cesn("reach", n_reservoir=60)
-    settings = {**PROTOCOLS["ours"]["reach"]["darc"], "episodes": 1200}
+    settings = reproduce.run_settings("ours", "reach", episodes=1200)["darc"]
     run = reproduce.run_model("reach", "darc", 0, cesn, sets, settings)
     episodes, successes = np.array(run["curve"]).T
     assert len(episodes) >= 5 and np.all(np.diff(episodes) > 0) and episodes[-1] <= 1200
@@ -1204,7 +1204,10 @@ def test_show_settings_prints_the_protocols_literal():
                          capture_output=True, text=True, timeout=60)
     assert run.returncode == 0, run.stderr[-2000:]
     table = json.loads(run.stdout)["reach"]
-    assert table == json.loads(json.dumps(PROTOCOLS["ours"]["reach"]))
+    assert table == reproduce.run_settings("ours", "reach")
+    for model in ("darc", "ppo", "ppo_k1"):     # the literal, with the task's k where it has none
+        assert table[model] == {"env_kw": {}, "k": None,
+                                **json.loads(json.dumps(PROTOCOLS["ours"]["reach"][model]))}
     assert table["darc"]["ppo_kw"]["epochs"] == 30 and table["ppo"]["ppo_kw"]["init_log_std"] == -4
     assert table["cesn"]["n_reservoir"] == 600 and table["darc"]["env_kw"]["focus"] == 0.9
     quick = reproduce.run_settings("paper", "obstacle", quick=True)

@@ -7,9 +7,10 @@ task:
   cesn       darc.fit_task_cesn's arguments: the CESN's inputs, augmentation and settings
   search     darc.search_contexts' strength (None: no search)
   darc, ppo, ppo_k1
-             each trained model: its episodes, parallel envs, decision period k, TaskEnv's
-             options (env_kw) and ppo_numpy.PPO's settings (ppo_kw; every other PPO setting
-             is ppo_numpy's default, CleanRL's)
+             each trained model: its episodes, parallel envs, TaskEnv's options (env_kw, if
+             any), ppo_numpy.PPO's settings (ppo_kw; every other PPO setting is ppo_numpy's
+             default, CleanRL's) and, where it is not the task's (darc.TASKS), the decision
+             period k
 `python darc.py --show-settings` prints them.
 """
 
@@ -41,72 +42,62 @@ PROTOCOLS = {
         # weak ridge reproduce most demonstrations (161/200, against 8/200 with ours' CESN).
         # 50 envs x 40 decisions: the paper's 2,000 transitions per update.
         "reach": dict(
-            seeds=2,
+            seeds=2, search=dict(phases=2, population=16, iterations=10),
             cesn=dict(feedback=False, augment=None, n_reservoir=600, spectral_radius=0.95,
                       leak=0.2, context_scale=0.3, feedback_scale=0.3, ridge=1e-6),
-            search=dict(phases=2, population=16, iterations=10),
-            darc=dict(episodes=50_000, num_envs=50, k=25, env_kw=dict(action="context"),
+            darc=dict(episodes=50_000, num_envs=50, env_kw=dict(action="context"),
                       ppo_kw=PAPER_PPO),
-            ppo=dict(episodes=200_000, num_envs=50, k=25, env_kw={}, ppo_kw=PAPER_PPO)),
+            ppo=dict(episodes=200_000, num_envs=50, env_kw={}, ppo_kw=PAPER_PPO)),
         # With feedback a leak of 0.3 reproduces more (314/320 against 285/320 demonstrations;
-        # the circle's CESN alone 17.7 against 34.8 mm).
+        # the circle's CESN alone 17.7 against 34.8 mm). The circle reuses the obstacle
+        # task's demonstrations, as the paper reuses its CESN.
         "obstacle": dict(
-            seeds=4,
+            seeds=4, search=dict(phases=4, population=16, iterations=10),
             cesn=dict(feedback=True, augment="paper", n_reservoir=300, spectral_radius=0.5,
                       leak=0.3, context_scale=0.3, feedback_scale=0.3, ridge=1.0),
-            search=dict(phases=4, population=16, iterations=10),
-            darc=dict(episodes=50_000, num_envs=50, k=5, env_kw=dict(action="context"),
+            darc=dict(episodes=50_000, num_envs=50, env_kw=dict(action="context"),
                       ppo_kw=PAPER_PPO),
-            ppo=dict(episodes=200_000, num_envs=50, k=5, env_kw={}, ppo_kw=PAPER_PPO)),
+            ppo=dict(episodes=200_000, num_envs=50, env_kw={}, ppo_kw=PAPER_PPO)),
         "circle": dict(
-            seeds=3,
+            seeds=3, search=None,
             cesn=dict(feedback=True, augment="paper", n_reservoir=300, spectral_radius=0.5,
                       leak=0.3, context_scale=0.3, feedback_scale=0.3, ridge=1.0),
-            search=None,
-            darc=dict(episodes=30_000, num_envs=50, k=5, env_kw=dict(action="context"),
+            darc=dict(episodes=30_000, num_envs=50, env_kw=dict(action="context"),
                       ppo_kw=PAPER_PPO),
-            ppo=dict(episodes=30_000, num_envs=50, k=5, env_kw={}, ppo_kw=PAPER_PPO)),
+            ppo=dict(episodes=30_000, num_envs=50, env_kw={}, ppo_kw=PAPER_PPO)),
     },
     "ours": {
         "reach": dict(
-            seeds=2,
+            seeds=2, search=dict(phases=2, population=16, iterations=10),
             cesn=dict(feedback=True, augment="relabel", n_reservoir=600, spectral_radius=0.5,
                       leak=1.0, context_scale=0.3, feedback_scale=0.3, ridge=1.0),
-            search=dict(phases=2, population=16, iterations=10),
-            darc=dict(episodes=20_000, num_envs=64, k=25, env_kw=dict(
-                action="increment", delta=1.0, time_left=True, focus=0.9),
-                ppo_kw=dict(rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0,
-                            lr_actor=1e-3, lr_critic=1e-3, init_log_std=-1.5)),
-            ppo=dict(episodes=20_000, num_envs=64, k=25, env_kw=dict(focus=0.75),
-                     ppo_kw=dict(rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0,
-                                 lr_actor=1e-3, lr_critic=1e-3, init_log_std=-4.0)),
-            ppo_k1=dict(episodes=20_000, num_envs=64, k=1, env_kw={},
-                        ppo_kw=dict(init_log_std=-0.5))),
+            darc=dict(episodes=20_000, num_envs=64, env_kw=dict(
+                action="increment", delta=1.0, time_left=True, focus=0.9), ppo_kw=dict(
+                rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3,
+                lr_critic=1e-3, init_log_std=-1.5)),
+            ppo=dict(episodes=20_000, num_envs=64, env_kw=dict(focus=0.75), ppo_kw=dict(
+                rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3,
+                lr_critic=1e-3, init_log_std=-4.0)),
+            ppo_k1=dict(episodes=20_000, num_envs=64, k=1, ppo_kw=dict(init_log_std=-0.5))),
         # A weaker ridge extrapolates further around the obstacle (the circle, which reuses
         # these demonstrations, keeps ridge 1).
         "obstacle": dict(
-            seeds=4,
+            seeds=4, search=dict(phases=4, population=16, iterations=10),
             cesn=dict(feedback=True, augment="relabel", n_reservoir=600, spectral_radius=0.5,
                       leak=1.0, context_scale=0.3, feedback_scale=0.3, ridge=0.1),
-            search=dict(phases=4, population=16, iterations=10),
-            darc=dict(episodes=15_000, num_envs=64, k=5, env_kw=dict(
-                action="increment", delta=0.25, time_left=True, focus=0.75),
-                ppo_kw=dict(init_log_std=-2.0)),
-            ppo=dict(episodes=15_000, num_envs=64, k=5, env_kw=dict(focus=0.75),
+            darc=dict(episodes=15_000, num_envs=64, ppo_kw=dict(init_log_std=-2.0), env_kw=dict(
+                action="increment", delta=0.25, time_left=True, focus=0.75)),
+            ppo=dict(episodes=15_000, num_envs=64, env_kw=dict(focus=0.75),
                      ppo_kw=dict(init_log_std=-4.0)),
-            ppo_k1=dict(episodes=15_000, num_envs=64, k=1, env_kw={},
-                        ppo_kw=dict(init_log_std=-0.5))),
+            ppo_k1=dict(episodes=15_000, num_envs=64, k=1, ppo_kw=dict(init_log_std=-0.5))),
         "circle": dict(
-            seeds=3,
+            seeds=3, search=None,
             cesn=dict(feedback=True, augment="relabel", n_reservoir=600, spectral_radius=0.5,
                       leak=1.0, context_scale=0.3, feedback_scale=0.3, ridge=1.0),
-            search=None,
-            darc=dict(episodes=6_000, num_envs=64, k=5, env_kw=dict(action="offset"),
+            darc=dict(episodes=6_000, num_envs=64, env_kw=dict(action="offset"),
                       ppo_kw=dict(init_log_std=-3.0)),
-            ppo=dict(episodes=6_000, num_envs=64, k=5, env_kw={},
-                     ppo_kw=dict(init_log_std=-1.5)),
-            ppo_k1=dict(episodes=6_000, num_envs=64, k=1, env_kw={},
-                        ppo_kw=dict(init_log_std=-0.5))),
+            ppo=dict(episodes=6_000, num_envs=64, ppo_kw=dict(init_log_std=-1.5)),
+            ppo_k1=dict(episodes=6_000, num_envs=64, k=1, ppo_kw=dict(init_log_std=-0.5))),
     },
 }
 # --quick: one seed, a few episodes, a small search.

@@ -228,7 +228,7 @@ def load_trained(task, directory="results"):
                "protocol": settings["protocol"]}
         for m in (m for m in settings["models"] if m in TRAINED):
             out[m] = [ppo_numpy.PPO.load(path(m, s)) for s in seeds]
-            out["env"][m], out["k"][m] = settings[m]["env_kw"], settings[m]["k"]
+            out["env"][m], out["k"][m] = settings[m].get("env_kw", {}), settings[m].get("k")
     except (OSError, KeyError, TypeError, ValueError) as e:
         raise ValueError(f"no trained models for {task!r} in {directory} ({e!r}); "
                          f"`python darc.py {task}` writes them") from None
@@ -246,13 +246,15 @@ def summary_json(summary):
 # A task's run, and the command line
 # ---------------------------------------------------------------------------------------
 def run_settings(protocol, task, quick=False, episodes=None):
-    """A protocol's settings for a task (PROTOCOLS), with --quick's or --episodes' budget."""
+    """A protocol's settings for a task (PROTOCOLS), with --quick's or --episodes' budget, each
+    trained model's with its TaskEnv options and k, where the literal leaves them out."""
     spec = json.loads(json.dumps(PROTOCOLS[protocol][task]))     # a copy (tuples as lists)
     if quick:
         spec["seeds"] = QUICK["seeds"]
         spec["search"] = spec["search"] and {**spec["search"], **QUICK["search"]}
-    for model in TRAINED:
-        if model in spec and (quick or episodes):
+    for model in (m for m in TRAINED if m in spec):
+        spec[model] = {"env_kw": {}, "k": None, **spec[model]}    # None: the task's k
+        if quick or episodes:
             spec[model]["episodes"] = episodes or QUICK["episodes"][task]
     return spec
 

@@ -120,10 +120,9 @@ def config_settings(config, spec):
     config's ppo_settings if it has them, then the entries of ppo and env changed, and the
     config's episodes (or scale times the protocol's)."""
     settings = spec[config["model"]]
-    if "ppo_settings" in config:
-        settings["ppo_kw"] = dict(config["ppo_settings"])
-    settings["ppo_kw"].update(config.get("ppo", {}))
-    settings["env_kw"].update(config.get("env", {}))
+    ppo_kw = config["ppo_settings"] if "ppo_settings" in config else settings.get("ppo_kw", {})
+    settings["ppo_kw"] = {**ppo_kw, **config.get("ppo", {})}
+    settings["env_kw"] = {**settings.get("env_kw", {}), **config.get("env", {})}
     settings["episodes"] = (config.get("episodes")
                             or int(config.get("scale", 1) * settings["episodes"]))
     return settings
