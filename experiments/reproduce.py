@@ -47,6 +47,7 @@ from experiments import figures  # noqa: E402
 from experiments.protocols import (  # noqa: E402
     ON_REQUEST, PAPER_RESULTS, PROTOCOLS, QUICK, TRAINED)
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # the project's folder
 MODELS = ("pd", "cesn", "search", "darc", "ppo", "ppo_k1")
 CURVE_POINTS = 10     # test-set evaluations during each training run
 HISTORY = ("episodes", "std", "approx_kl", "policy_steps")   # kept of every PPO update
@@ -106,8 +107,9 @@ def run_model(task, model, seed, cesn, sets, settings=None, save_dir=None):
     """One model with one seed (and that seed's CESN): the PD controller, the search (settings:
     its strength), or a trained model (settings: its entry of PROTOCOLS), trained and then
     evaluated with its mean action, also CURVE_POINTS times during training. Returns the run:
-    its test and held-out episodes, learning curve, PPO history and environment."""
-    t0, curve, held, history, episodes = time.perf_counter(), [], None, None, 0
+    its test and held-out episodes, learning curve, PPO history, the episodes it trained (PPO
+    trains whole updates: at least one, the rest rounded down) and environment."""
+    t0, curve, held, history, trained = time.perf_counter(), [], None, None, 0
     if model == "pd":
         test = darc.evaluate_pd(task, sets["test"])
     elif model == "search":
@@ -131,7 +133,7 @@ def run_model(task, model, seed, cesn, sets, settings=None, save_dir=None):
         agent, updates = darc.train(task, sets["test"], episodes, cesn=net, k=k, seed=seed,
                                     num_envs=settings["num_envs"], env_kw=env_kw,
                                     ppo_kw=settings["ppo_kw"], callback=progress, log_every=0)
-        test = run(agent, sets["test"])
+        test, trained = run(agent, sets["test"]), updates[-1]["episodes"]   # whole updates
         if not curve or curve[-1][0] != updates[-1]["episodes"]:
             curve.append((updates[-1]["episodes"], task_score(task, test)))
         # Per update: the policy's std, the approximate KL of its steps, how many it took.
@@ -142,7 +144,7 @@ def run_model(task, model, seed, cesn, sets, settings=None, save_dir=None):
             agent.save(os.path.join(save_dir, f"{task}_{model}_seed{seed}.npz"))
     return {"task": task, "model": model, "seed": seed, "test": test, "heldout": held,
             "curve": curve, "history": history, "seconds": time.perf_counter() - t0,
-            "episodes": episodes, "environment": numeric_environment()}
+            "episodes": trained, "environment": numeric_environment()}
 
 
 # ---------------------------------------------------------------------------------------
@@ -191,12 +193,19 @@ def summarize(task, runs):
     return out
 
 
+def headline(task, s):
+    """A model's figure in the tables: test targets within 1 cm (of how many, and the share),
+    or the circle's tracking error."""
+    if task == "circle":
+        return f"{s['tracking_error_mean'] * 1000:.2f} ± {s['tracking_error_sem'] * 1000:.2f} mm"
+    return f"{s['success']}/{s['n']} ({100 * s['success'] / s['n']:.0f} %)"
+
+
 def markdown_table(task, summary):
     rows = ["| model | here | paper | final distance (mm) | path length (m) | collision steps "
-            "| held-out | episodes/run | train s/run |", "|" + " --- |" * 9]
+            "| held-out | episodes trained/run | train s/run |", "|" + " --- |" * 9]
     for model, s in summary.items():
-        here = (f"{s['tracking_error_mean'] * 1000:.2f} ± {s['tracking_error_sem'] * 1000:.2f} mm"
-                if task == "circle" else f"{s['success']}/{s['n']}")
+        here = headline(task, s)
         held = f"{s['heldout_success']}/{s['heldout_n']}" if "heldout_n" in s else "-"
         rows.append(f"| {model} | {here} | {PAPER_RESULTS[task].get(model, '-')} | "
                     f"{s['final_distance_mean'] * 1000:.1f} ± {s['final_distance_sem'] * 1000:.1f}"
@@ -331,6 +340,34 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
     return summary, runs
 
 
+def committed_path(protocol):
+    """The committed run of a protocol: the reference every new run is compared with."""
+    return os.path.join(ROOT, "results", *["paper"] * (protocol == "paper"), "summary.json")
+
+
+def against_committed(summary, protocol):
+    """A table of this run's figures beside the committed run's: "same", or its figure."""
+    try:
+        with open(committed_path(protocol)) as f:
+            committed = json.load(f)
+    except OSError:
+        return f"(no committed run at {committed_path(protocol)} to compare with)"
+    figure = lambda task, s: headline(task, s) + (
+        f", held-out {s['heldout_success']}/{s['heldout_n']}" if "heldout_n" in s else "")
+    rows = [f"Against the committed run ({os.path.relpath(committed_path(protocol))}):", "",
+            "| task | model | this run | committed |", "| --- | --- | --- | --- |"]
+    for task, entry in summary.items():
+        theirs = committed.get(task, {})
+        for model in (m for m in MODELS if m in entry and m in theirs):
+            mine, ref = figure(task, entry[model]), figure(task, theirs[model])
+            budget = lambda s: (f" ({s['seeds']} seed{'s' * (s['seeds'] > 1)} x "
+                                f"{s['train_episodes']} episodes)") * (model in TRAINED)
+            rows.append(f"| {task} | {model} | {mine}{budget(entry[model])} | "
+                        + ("same |" if mine == ref and budget(entry[model]) == budget(
+                            theirs[model]) else f"{ref}{budget(theirs[model])} |"))
+    return "\n".join(rows)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description="Reproduce the DARC paper's experiments.")
     parser.add_argument("task", nargs="?", default="all", choices=("all", *darc.TASKS))
@@ -339,12 +376,13 @@ def main(argv=None):
                         "changes (default)")
     parser.add_argument("--models", help=f"comma-separated, from {','.join(MODELS)} (default: "
                         f"the protocol's, without {','.join(ON_REQUEST)})")
-    parser.add_argument("--quick", action="store_true", help="small budget, for smoke tests")
+    parser.add_argument("--quick", action="store_true", help="one seed at a small budget: "
+                        "the quick start (about 2 minutes)")
     parser.add_argument("--seeds", type=int, help="training seeds per model")
     parser.add_argument("--episodes", type=int, help="training episodes per run")
-    parser.add_argument("--out", help="directory for summary.json and the figures (default "
-                        "results/, results/paper/ for the paper protocol; quick/ inside with "
-                        "--quick)")
+    parser.add_argument("--out", help="directory for summary.json, the models and the "
+                        "figures (default: a new one in runs/; the committed reference is "
+                        "results/, results/paper/ for the paper protocol)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="parallel worker processes")
     parser.add_argument("--show-settings", action="store_true", help="print every setting "
@@ -366,8 +404,8 @@ def main(argv=None):
             task_models(args.protocol, task, models)
         except ValueError as e:
             parser.error(f"--models: {e}")
-    out = args.out or os.path.join("results", *["paper"] * (args.protocol == "paper"),
-                                   *["quick"] * args.quick)
+    out = args.out or os.path.join("runs", f"{args.protocol}{'-quick' * args.quick}-"
+                                   f"{time.strftime('%Y%m%d-%H%M%S')}")
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
     with worker_pool(args.workers) as pool:
@@ -376,8 +414,8 @@ def main(argv=None):
         summary = {task: run_task(task, args.protocol, args.quick, args.seeds, args.episodes,
                                   models, out, pool)[0]
                    for task in tasks}
-    print(f"total {time.perf_counter() - t0:.0f} s; wrote "
-          f"{os.path.relpath(os.path.join(out, 'summary.json'))} and the figures")
+    print(f"{against_committed(summary, args.protocol)}\n\ntotal {time.perf_counter() - t0:.0f} s;"
+          f" wrote {os.path.relpath(os.path.join(out, 'summary.json'))}, the models and figures")
     return summary
 
 
