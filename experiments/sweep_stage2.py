@@ -135,11 +135,12 @@ def job(task, name, seed):
     # baseline has none).
     cesn = (darc.fit_task_cesn(task, seed, **{**spec["cesn"], **c.get("cesn", {})})
             if c["model"] == "darc" else None)
-    run = reproduce.run_model(task, c["model"], seed, cesn, darc.target_sets(task),
-                              config_settings(c, spec))
+    settings = config_settings(c, spec)
+    run = reproduce.run_model(task, c["model"], seed, cesn, darc.target_sets(task), settings)
     s = reproduce.summarize(task, [run])[c["model"]]
+    # "episodes": the budget asked for, as the log's rows have it (PPO trains whole updates).
     out = {"task": task, "config": name, "seed": seed, "joints": JOINTS,
-           "episodes": run["episodes"],
+           "episodes": settings["episodes"],
            "seconds": round(run["seconds"], 1), "test_collision_steps": s["collision_steps"],
            "final_std": run["history"]["std"][-1],
            "max_approx_kl": max(run["history"]["approx_kl"]), "curve": run["curve"]}
