@@ -1217,31 +1217,30 @@ def test_show_settings_prints_the_protocols_literal():
 
 
 @slow
-def test_demo_notebook_runs_headless_in_quick_mode(tmp_path):
+def test_demo_notebook_runs_headless_and_checks_each_stage_by_hand():
     import nbclient   # from requirements-dev.txt
     import nbformat
     nb = nbformat.read(os.path.join(HERE, "demo.ipynb"), as_version=4)
     saved = dict(os.environ)
-    os.environ["DARC_QUICK"] = "1"
     os.environ.pop("MPLBACKEND", None)    # the kernel's own inline backend renders the figures
-    try:   # run from a copy of the project so the notebook's outputs never touch results/
-        for name in ("darc.py", "reacher2d.py", "ppo_numpy.py"):
-            shutil.copy(os.path.join(HERE, name), tmp_path)
+    try:   # it reads the committed runs and writes nothing into the project
         nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
-                                resources={"metadata": {"path": str(tmp_path)}}).execute()
+                                resources={"metadata": {"path": HERE}}).execute()
     finally:
         os.environ.clear()
         os.environ.update(saved)
     code = [c for c in nb.cells if c.cell_type == "code"]
     assert all(c.execution_count for c in code)     # every cell ran, in order
-    text = lambda c: "".join(o.get("text", "") for o in c.outputs)
-    assert any("largest difference to CESN.fit" in text(c) for c in code)   # Eq. 3 by hand
-    assert any("= running" in text(c) and "terminal" in text(c) for c in code)
-    pictures = [c for c in code if "load_trained" in "".join(c.source)
-                and any("image/png" in o.get("data", {}) for o in c.outputs)]
-    assert len(pictures) == 2            # the three tasks' trajectories and your own target
+    text = "".join(o.get("text", "") for c in code for o in c.outputs)
+    for shown in ("largest difference to CESN.fit",          # Eq. 3 by hand
+                  "the CESN alone ends",                     # the closed loop by hand
+                  "= running", "terminal",                   # one episode's rewards by hand
+                  "L_CLIP", "in ppo_numpy",                  # one PPO step by hand
+                  "the notebook ran in"):
+        assert shown in text, shown
+    mime = [key for c in code for o in c.outputs for key in o.get("data", {})]
+    assert mime.count("image/gif") == 2 and mime.count("image/png") >= 10
     assert os.path.getsize(os.path.join(HERE, "demo.ipynb")) <= 1_000_000   # as committed
-
 
 if __name__ == "__main__":
     args = sys.argv[1:]

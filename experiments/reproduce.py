@@ -223,16 +223,16 @@ def markdown_table(task, summary):
 # ---------------------------------------------------------------------------------------
 # Trained models, read back
 # ---------------------------------------------------------------------------------------
-def load_trained(task, directory="results"):
+def load_trained(task, directory="results", seeds=None):
     """The models a run of `python darc.py` trained for a task, without training, as its
     summary.json records them: {"cesn": [CESN per seed], "darc": [PPO per seed], "ppo": [...],
     ..., "env": each model's TaskEnv options, "k": each model's decision period (None: the
-    task's), "protocol"}. Seed s of a model ran with CESN s."""
+    task's), "protocol"}, for the given seeds (default: all). Seed s of a model ran with CESN s."""
     try:
         with open(os.path.join(directory, "summary.json")) as f:
             settings = json.load(f)[task]["settings"]
         path = lambda model, s: os.path.join(directory, "models", f"{task}_{model}_seed{s}.npz")
-        seeds = range(settings["seeds"])
+        seeds = range(settings["seeds"]) if seeds is None else seeds
         out = {"cesn": [darc.CESN.load(path("cesn", s)) for s in seeds], "env": {}, "k": {},
                "protocol": settings["protocol"]}
         for m in (m for m in settings["models"] if m in TRAINED):
