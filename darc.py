@@ -7,10 +7,13 @@ evaluation beside the PD controller, stage 2's training, and a search over held 
 bounds what stage 2 can get from a CESN. The arm is reacher2d.py, the PPO ppo_numpy.py; with
 those two beside it this file runs on its own:
 
-    cesn = fit_task_cesn("reach")                          # stage 1
+    cesn = fit_task_cesn("reach")                                      # stage 1
     goals = target_sets("reach")["test"]
-    agent, history = train("reach", goals, 2_000, cesn=cesn, env_kw=dict(action="offset"))
-    result = evaluate(agent.act, "reach", goals, cesn=cesn, env_kw=dict(action="offset"))
+    print(successes(evaluate(zero_action, "reach", goals, cesn=cesn)))  # the CESN alone: 12
+    agent, history = train("reach", goals, 3_000, cesn=cesn, ppo_kw=dict(  # stage 2, a minute
+        rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3, lr_critic=1e-3,
+        init_log_std=-1.5))
+    print(successes(evaluate(agent.act, "reach", goals, cesn=cesn)))    # DARC: 41 of the 64
 
 The paper's experiments, both protocols, figures and the `python darc.py` command are the
 reproduction, in experiments/ (protocols.py holds every setting of a run).

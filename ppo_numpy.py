@@ -6,14 +6,19 @@ Single file, imports only numpy, so it can be copied alone into another project.
     history = agent.learn(env, total_steps=100_000)   # Gymnasium-style env, list or vector env
     action = agent.act(obs)                           # mean action, clipped to [-1, 1]
 
-The algorithm is Schulman et al. (2017). By default it has the usual details of CleanRL's
-continuous PPO: orthogonal initialisation, a state-independent log standard deviation, GAE,
-per-minibatch advantage normalisation, global-norm gradient clipping, running observation
-normalisation and reward scaling by the standard deviation of a running discounted return,
-linear learning-rate annealing. The value loss is not clipped. Options give the details of two
-other PPOs: Spinning Up's (an update's policy steps stop early on the approximate KL, the critic
-fits rewards-to-go) and PPO-PyTorch's (nikhilbarhate99: a fixed, scheduled std, a tanh on the
-mean, normalised Monte Carlo returns).
+The algorithm is Schulman et al. (2017), in three readings chosen by flags of PPO:
+  CleanRL's (the defaults): orthogonal initialisation, a learned state-independent log std
+      (init_log_std), GAE (returns="gae"), per-minibatch advantage normalisation, global-norm
+      gradient clipping (max_grad_norm), running observation normalisation (normalize_obs),
+      reward scaling by the std of a running discounted return (scale_rewards), linear
+      learning-rate annealing (anneal_lr); the value loss is not clipped.
+  Spinning Up's: returns="rewards_to_go" (the critic fits discounted returns) and target_kl
+      (an update's policy steps stop early on the approximate KL).
+  PPO-PyTorch's (nikhilbarhate99): returns="normalized_mc" (standardised Monte Carlo returns,
+      A = return - V), fixed_std with its schedule std_decay instead of a learned std, and
+      tanh_mean (a tanh on the policy's mean).
+The other settings (sizes, epochs, minibatches, learning rates, dtype, ...) are numbers that
+any reading sets; PPO's docstring gives each.
 """
 import json
 import time
@@ -214,7 +219,7 @@ class PPO:
       scale_rewards   divide rewards by the std of a running discounted return
       dtype           the networks' float type: "float32" runs an update about 2.7x faster
                       on a CPU (as PyTorch does by default), "float64" checks gradients exactly
-    Spinning Up's details:
+    Spinning Up's reading (with returns="rewards_to_go"):
       target_kl       stop an update's policy steps once the approximate KL between the
                       rollout's policy and the current one passes 1.5 target_kl (the critic
                       takes all its steps); None: never                     [0.01, 0.05]
@@ -225,7 +230,7 @@ class PPO:
                       "normalized_mc": target the discounted return within the rollout (no
                       bootstrap), standardised over it, and A = target - V, not normalised
                       (PPO-PyTorch)
-    PPO-PyTorch's:
+    PPO-PyTorch's reading (with returns="normalized_mc"):
       fixed_std       a fixed policy std instead of a learned log std (None: learned)
       std_decay       (step, every, floor): the fixed std falls by step every `every`
                       environment steps, down to floor

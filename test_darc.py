@@ -1025,6 +1025,22 @@ def test_focus_draws_unsolved_goals_more_and_tracks_success():
             darc.TaskEnv("reach", goals, focus=bad)
 
 
+def test_darc_works_copied_with_the_arm_and_the_ppo_alone(tmp_path):
+    for name in ("darc.py", "reacher2d.py", "ppo_numpy.py"):
+        shutil.copy(os.path.join(HERE, name), tmp_path)
+    code = ("import darc; cesn = darc.fit_task_cesn('reach', n_reservoir=40); "
+            "goals = darc.target_sets('reach')['test'][:4]; "
+            "agent, history = darc.train('reach', goals, 64, cesn=cesn, num_envs=8, log_every=0, "
+            "ppo_kw=dict(rollout_steps=64)); "
+            "print(darc.successes(darc.evaluate(agent.act, 'reach', goals, cesn=cesn)), "
+            "len(history))")
+    run = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=120, env={**os.environ, "PYTHONPATH": ""})
+    assert run.returncode == 0, run.stderr[-2000:]
+    hits, updates = map(int, run.stdout.split())
+    assert 0 <= hits <= 4 and updates == 2
+
+
 def test_load_trained_reproduces_the_committed_reaching_success(tmp_path):
     # Evaluated as in the run: a fresh process with the pins and one BLAS thread, like a worker.
     for results in ("results", os.path.join("results", "paper")):

@@ -346,25 +346,31 @@ def committed_path(protocol):
 
 
 def against_committed(summary, protocol):
-    """A table of this run's figures beside the committed run's: "same", or its figure."""
+    """A table of this run's figures beside the committed run's ("same" where they agree), with
+    each task's seeds and training episodes."""
     try:
         with open(committed_path(protocol)) as f:
             committed = json.load(f)
     except OSError:
         return f"(no committed run at {committed_path(protocol)} to compare with)"
-    figure = lambda task, s: headline(task, s) + (
-        f", held-out {s['heldout_success']}/{s['heldout_n']}" if "heldout_n" in s else "")
-    rows = [f"Against the committed run ({os.path.relpath(committed_path(protocol))}):", "",
-            "| task | model | this run | committed |", "| --- | --- | --- | --- |"]
+    held = lambda s: f"{s['heldout_success']}/{s['heldout_n']}" if "heldout_n" in s else "-"
+    budget = lambda entry: ", ".join(f"{m} {entry[m]['seeds']} x {entry[m]['train_episodes']}"
+                                     for m in TRAINED if m in entry)
+    rows = [f"Against the committed run ({os.path.relpath(committed_path(protocol))}); trained "
+            "models as seeds x episodes:"]
+    for task, entry in summary.items():
+        if task in committed:
+            rows.append(f"- {task}: this run {budget(entry)}; committed "
+                        f"{budget(committed[task])}")
+    rows += ["", "| task | model | this run | held-out | committed | held-out |",
+             "| --- | --- | --- | --- | --- | --- |"]
     for task, entry in summary.items():
         theirs = committed.get(task, {})
         for model in (m for m in MODELS if m in entry and m in theirs):
-            mine, ref = figure(task, entry[model]), figure(task, theirs[model])
-            budget = lambda s: (f" ({s['seeds']} seed{'s' * (s['seeds'] > 1)} x "
-                                f"{s['train_episodes']} episodes)") * (model in TRAINED)
-            rows.append(f"| {task} | {model} | {mine}{budget(entry[model])} | "
-                        + ("same |" if mine == ref and budget(entry[model]) == budget(
-                            theirs[model]) else f"{ref}{budget(theirs[model])} |"))
+            mine, ref = entry[model], theirs[model]
+            same = (headline(task, mine), held(mine)) == (headline(task, ref), held(ref))
+            rows.append(f"| {task} | {model} | {headline(task, mine)} | {held(mine)} | "
+                        + ("same | same |" if same else f"{headline(task, ref)} | {held(ref)} |"))
     return "\n".join(rows)
 
 
