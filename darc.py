@@ -15,6 +15,8 @@ those two beside it this file runs on its own:
         init_log_std=-1.5))
     print(successes(evaluate(agent.act, "reach", goals, cesn=cesn)))    # DARC: 41 of the 64
 
+(TaskEnv's default action, "offset", with the PPO settings of ours' reaching DARC; each
+protocol's own settings are in experiments/protocols.py.)
 The paper's experiments, both protocols, figures and the `python darc.py` command are the
 reproduction, in experiments/ (protocols.py holds every setting of a run).
 """
@@ -633,5 +635,9 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
 
 
 if __name__ == "__main__":     # the reproduction's command line (experiments/reproduce.py)
-    from experiments import reproduce
+    try:
+        from experiments import reproduce
+    except ModuleNotFoundError:
+        raise SystemExit("python darc.py runs the reproduction in the project's experiments/ "
+                         "folder; copied alone, darc.py is a module: import darc") from None
     reproduce.main()

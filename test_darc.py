@@ -1237,6 +1237,9 @@ def test_demo_notebook_runs_headless_and_checks_each_stage_by_hand():
     import nbclient   # from requirements-dev.txt
     import nbformat
     nb = nbformat.read(os.path.join(HERE, "demo.ipynb"), as_version=4)
+    tables = lambda: [o["data"]["text/markdown"] for c in nb.cells for o in c.get("outputs", [])
+                      if "text/markdown" in o.get("data", {})]
+    stored = tables()      # the committed runs' tables, as the committed notebook shows them
     saved = dict(os.environ)
     os.environ.pop("MPLBACKEND", None)    # the kernel's own inline backend renders the figures
     try:   # it reads the committed runs and writes nothing into the project
@@ -1256,6 +1259,7 @@ def test_demo_notebook_runs_headless_and_checks_each_stage_by_hand():
         assert shown in text, shown
     mime = [key for c in code for o in c.outputs for key in o.get("data", {})]
     assert mime.count("image/gif") == 2 and mime.count("image/png") >= 10
+    assert len(stored) == 6 and tables() == stored      # the notebook shows today's results/
     assert os.path.getsize(os.path.join(HERE, "demo.ipynb")) <= 1_000_000   # as committed
 
 if __name__ == "__main__":

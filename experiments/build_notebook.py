@@ -23,7 +23,7 @@ Every step below runs the project's own code: `reacher2d.py` (the arm), `ppo_num
 `darc.py` (the method) and `experiments/` (the reproduction). Nothing is trained here: the tables,
 curves and trajectories come from the committed runs (`results/` for `python darc.py`,
 `results/paper/` for `python darc.py --protocol paper`). `python darc.py --quick` trains all
-three tasks in about two minutes. "Run all" takes about a minute on 2 cores.
+three tasks in 76 s on a 2-core Xeon; "Run all" here takes about 15 s.
 ''')
 code(r'''
 import os
@@ -214,8 +214,9 @@ a fixed std of 0.6 that falls by 0.05 every 250,000 steps).
 
 **The project's changes** (`ours`, each measured in the research record): the action *changes* an
 offset from the target, o ← clip(o + d·a, -1, 1) from o = 0 and c = target + 0.2 m · o
-(`action="increment"`, d = 1 for reaching), so a = 0 is the CESN alone; the offset so far and the
-share of the episode left join the observation; the targets not yet solved are drawn more often
+(`action="increment"`, d = 1 for reaching; on the circle the action is the offset itself,
+`action="offset"`), so a = 0 is the CESN alone; the offset so far and the share of the episode
+left join the observation; the targets not yet solved are drawn more often
 (`focus` 0.9 for reaching's DARC); PPO runs with CleanRL-style settings.
 ''')
 md(r'''
@@ -329,11 +330,11 @@ md(r'''
 ### Learning curves
 
 The test success (the circle: the tracking error) of DARC's and PPO's mean action during training,
-seeds pooled, beside the models that need no training, and the policy's std at every update. Ours
-above, the paper protocol below.
+seeds pooled, beside the models that need no training (dashed). Ours above, the paper protocol
+below.
 ''')
 code(r'''
-for protocol in RESULTS:
+for protocol in ("ours", "paper"):
     fig, axes = plt.subplots(1, 3, figsize=(15, 3.6), layout="constrained")
     for ax, task in zip(axes, darc.TASKS):
         summary = {m: s for m, s in summaries[protocol][task].items() if m in reproduce.MODELS}
@@ -399,7 +400,9 @@ at a = 0 (the base, the white dot) and explores with the fixed std of 0.6, 13 cm
 white circle): averaged over that, the reward has no slope toward the red cells, and the committed
 run's std never fell below 0.6 in its 100,000 reaching decisions. Ours' CESN takes the feedback:
 the distance falls smoothly toward a basin next to the target, within the reach of its
-exploration from the CESN alone (c = target, std e^-1.5 of a 0.2 m offset, 4.5 cm).
+exploration from the CESN alone (c = target, std e^-1.5 of a 0.2 m offset, 4.5 cm). Ours' panel
+holds an offset from the target, c = target + 0.2 m · o, the contexts through which its
+increments move.
 ''')
 code(r'''
 goal, n = sets["test"][3], 31

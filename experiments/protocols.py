@@ -5,6 +5,7 @@ measured changes (each measured over 4 seeds, 3 on the circle; docs/research.md)
 task:
   seeds      training seeds; seed s trains every model with CESN s (stage 1, fitted with seed s)
   cesn       darc.fit_task_cesn's arguments: the CESN's inputs, augmentation and settings
+             (Appendix A's 10 noisy copies of +-5 % are CESN.fit's own)
   search     darc.search_contexts' strength (None: no search)
   darc, ppo, ppo_k1
              each trained model: its episodes, parallel envs, TaskEnv's options (env_kw, if
@@ -44,7 +45,7 @@ PROTOCOLS = {
         "reach": dict(
             seeds=2, search=dict(phases=2, population=16, iterations=10),
             cesn=dict(feedback=False, augment=None, n_reservoir=600, spectral_radius=0.95,
-                      leak=0.2, context_scale=0.3, feedback_scale=0.3, ridge=1e-6),
+                      leak=0.2, context_scale=0.3, feedback_scale=0.3, bias_scale=0.2, ridge=1e-6),
             darc=dict(episodes=50_000, num_envs=50, env_kw=dict(action="context"),
                       ppo_kw=PAPER_PPO),
             ppo=dict(episodes=200_000, num_envs=50, env_kw={}, ppo_kw=PAPER_PPO)),
@@ -54,14 +55,14 @@ PROTOCOLS = {
         "obstacle": dict(
             seeds=4, search=dict(phases=4, population=16, iterations=10),
             cesn=dict(feedback=True, augment="paper", n_reservoir=300, spectral_radius=0.5,
-                      leak=0.3, context_scale=0.3, feedback_scale=0.3, ridge=1.0),
+                      leak=0.3, context_scale=0.3, feedback_scale=0.3, bias_scale=0.2, ridge=1.0),
             darc=dict(episodes=50_000, num_envs=50, env_kw=dict(action="context"),
                       ppo_kw=PAPER_PPO),
             ppo=dict(episodes=200_000, num_envs=50, env_kw={}, ppo_kw=PAPER_PPO)),
         "circle": dict(
             seeds=3, search=None,
             cesn=dict(feedback=True, augment="paper", n_reservoir=300, spectral_radius=0.5,
-                      leak=0.3, context_scale=0.3, feedback_scale=0.3, ridge=1.0),
+                      leak=0.3, context_scale=0.3, feedback_scale=0.3, bias_scale=0.2, ridge=1.0),
             darc=dict(episodes=30_000, num_envs=50, env_kw=dict(action="context"),
                       ppo_kw=PAPER_PPO),
             ppo=dict(episodes=30_000, num_envs=50, env_kw={}, ppo_kw=PAPER_PPO)),
@@ -70,7 +71,7 @@ PROTOCOLS = {
         "reach": dict(
             seeds=2, search=dict(phases=2, population=16, iterations=10),
             cesn=dict(feedback=True, augment="relabel", n_reservoir=600, spectral_radius=0.5,
-                      leak=1.0, context_scale=0.3, feedback_scale=0.3, ridge=1.0),
+                      leak=1.0, context_scale=0.3, feedback_scale=0.3, bias_scale=0.2, ridge=1.0),
             darc=dict(episodes=20_000, num_envs=64, env_kw=dict(
                 action="increment", delta=1.0, time_left=True, focus=0.9), ppo_kw=dict(
                 rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3,
@@ -84,7 +85,7 @@ PROTOCOLS = {
         "obstacle": dict(
             seeds=4, search=dict(phases=4, population=16, iterations=10),
             cesn=dict(feedback=True, augment="relabel", n_reservoir=600, spectral_radius=0.5,
-                      leak=1.0, context_scale=0.3, feedback_scale=0.3, ridge=0.1),
+                      leak=1.0, context_scale=0.3, feedback_scale=0.3, bias_scale=0.2, ridge=0.1),
             darc=dict(episodes=15_000, num_envs=64, ppo_kw=dict(init_log_std=-2.0), env_kw=dict(
                 action="increment", delta=0.25, time_left=True, focus=0.75)),
             ppo=dict(episodes=15_000, num_envs=64, env_kw=dict(focus=0.75),
@@ -93,7 +94,7 @@ PROTOCOLS = {
         "circle": dict(
             seeds=3, search=None,
             cesn=dict(feedback=True, augment="relabel", n_reservoir=600, spectral_radius=0.5,
-                      leak=1.0, context_scale=0.3, feedback_scale=0.3, ridge=1.0),
+                      leak=1.0, context_scale=0.3, feedback_scale=0.3, bias_scale=0.2, ridge=1.0),
             darc=dict(episodes=6_000, num_envs=64, env_kw=dict(action="offset"),
                       ppo_kw=dict(init_log_std=-3.0)),
             ppo=dict(episodes=6_000, num_envs=64, ppo_kw=dict(init_log_std=-1.5)),
@@ -101,10 +102,12 @@ PROTOCOLS = {
     },
 }
 # --quick, the quick start: seed 0 at the smallest budget where ours' DARC is ahead, read off
-# seed 0's learning curves (`python darc.py TASK --quick --episodes N --models cesn,darc,ppo`):
-# reaching DARC 44/64 after 3,072 episodes (the CESN alone 12/64, PPO on torques 4/64), the
-# obstacle task 60/64 after 1,280 (41/64, 0/64), the circle 8.5 mm after 1,216 (10.5, 44 mm);
-# and a small search.
+# seed 0's learning curves of longer runs (`python darc.py TASK --quick --episodes N --models
+# cesn,darc,ppo`, N = 6,144, 3,072, 2,432): reaching DARC 44/64 after 3,072 episodes (the CESN
+# alone 12/64), the obstacle task 60/64 after 1,280 (41/64), the circle 8.5 mm after 1,216
+# (10.5 mm). A run of that budget anneals its learning rates sooner, so `python darc.py --quick`
+# ends lower: DARC 30/64, 52/64 and 8.82 mm, PPO on torques 1/64, 2/64 and 43.28 mm. The search
+# is a small one.
 QUICK = dict(seeds=1, episodes={"reach": 3072, "obstacle": 1280, "circle": 1216},
              search=dict(population=4, iterations=2))
 TRAINED = ("darc", "ppo", "ppo_k1")

@@ -223,7 +223,7 @@ def markdown_table(task, summary):
 # ---------------------------------------------------------------------------------------
 # Trained models, read back
 # ---------------------------------------------------------------------------------------
-def load_trained(task, directory="results", seeds=None):
+def load_trained(task, directory=os.path.join(ROOT, "results"), seeds=None):
     """The models a run of `python darc.py` trained for a task, without training, as its
     summary.json records them: {"cesn": [CESN per seed], "darc": [PPO per seed], "ppo": [...],
     ..., "env": each model's TaskEnv options, "k": each model's decision period (None: the
@@ -298,7 +298,7 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
     cesns, sets = [c for c, _, _, _ in first], first[0][1]
     stage1_scores = {name: [scores[name] for _, _, _, scores in first]
                      for name in sets if task != "circle"}   # the CESN alone, per seed
-    print(f"[{task}, {protocol}] {seeds} CESNs fitted in {time.perf_counter() - t0:.1f} s" + (
+    print(f"[{task}, {protocol}] {seeds} CESN{'s' * (seeds > 1)} fitted in {time.perf_counter() - t0:.1f} s" + (
         "; the CESN alone within 1 cm, per seed: " + ", ".join(
             f"{name} {'/'.join(map(str, hits))} of {len(sets[name])}"
             for name, hits in stage1_scores.items()) if stage1_scores else ""), flush=True)
@@ -318,7 +318,8 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
         cesn.save(os.path.join(directory, f"{task}_cesn_seed{seed}.npz"))
     summary = summarize(task, runs)
     figures.save_figures(task, runs, summary, sets, out)
-    print(f"\n## {task}, protocol {protocol} ({seeds} seeds; {time.perf_counter() - t0:.0f} s)"
+    print(f"\n## {task}, protocol {protocol} ({seeds} seed{'s' * (seeds > 1)}; "
+          f"{time.perf_counter() - t0:.0f} s)"
           f"\n\n{markdown_table(task, summary)}\n", flush=True)
     # What the runs computed with: each distinct environment of the workers.
     workers = []
@@ -404,13 +405,15 @@ def main(argv=None):
         table = {task: run_settings(args.protocol, task, args.quick, args.episodes)
                  for task in tasks}
         print(summary_json(table))
+        print("(every other PPO setting is ppo_numpy.PPO's default, every other CESN setting "
+              "darc.CESN's; k null: the task's, darc.TASKS)", file=sys.stderr)
         return table
     for task in tasks:   # before anything runs
         try:
             task_models(args.protocol, task, models)
         except ValueError as e:
             parser.error(f"--models: {e}")
-    out = args.out or os.path.join("runs", f"{args.protocol}{'-quick' * args.quick}-"
+    out = args.out or os.path.join(ROOT, "runs", f"{args.protocol}{'-quick' * args.quick}-"
                                    f"{time.strftime('%Y%m%d-%H%M%S')}")
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()

@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import sys
+import tempfile
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 # First: reproduce sets the numeric pins before NumPy loads (in this process and the workers).
@@ -19,6 +20,7 @@ from experiments.protocols import PAPER_PPO  # noqa: E402
 import numpy as np  # noqa: E402
 
 import darc  # noqa: E402
+import ppo_numpy  # noqa: E402
 
 JOINTS = "reacher"   # what a logged row's "joints" says: Reacher-v5's (older rows: "light")
 
@@ -111,7 +113,26 @@ CONFIGS = {
                                               ppo_settings=READINGS[ref], ppo=width)
        for model in ("darc", "ppo") for ref in ("spinning_up", "ppo_pytorch")
        for tag, width in (("_h64", dict(hidden=(64, 64))), ("_h32", dict(hidden=(32, 32))))},
+    # The paper protocol's exploration, at the paper's episodes (the noise tube in the record):
+    # PPO-PyTorch's reading from a fixed std s0 on a scaled schedule (scaled_std, below), with
+    # its tanh on the mean or without; Spinning Up's reading at the paper's 32 x 32, its log
+    # std learned from log s0, without a tanh or with.
+    **{f"paper_darc_ppt_std{s0}{tag}": dict(protocol="paper", model="darc", scaled_std=s0,
+                                             ppo=dict(tanh_mean=tanh))
+       for s0 in (0.6, 0.3, 0.1, 0.05) for tag, tanh in (("", True), ("_notanh", False))},
+    **{f"paper_darc_spu_std{s0}{tag}": dict(
+        protocol="paper", model="darc", ppo_settings=SPINNING_UP,
+        ppo=dict(hidden=(32, 32), init_log_std=round(float(np.log(s0)), 4), tanh_mean=tanh))
+       for s0 in (0.6, 0.3, 0.1, 0.05) for tag, tanh in (("", False), ("_tanh", True))},
 }
+
+
+def scaled_std(s0, steps):
+    """PPO-PyTorch's std schedule (0.6 lowered by 0.05 every 250,000 steps to 0.1: ten steps in
+    the first 5/6 of its 3,000,000) from s0 and scaled to a run of `steps` decisions: s0 lowered
+    by s0 / 12 every steps / 12 to s0 / 6."""
+    return dict(fixed_std=s0, std_decay=(round(s0 / 12, 6), max(1, steps // 12),
+                                         round(s0 / 6, 6)))
 
 
 def config_settings(config, spec):
@@ -136,20 +157,40 @@ def job(task, name, seed):
     cesn = (darc.fit_task_cesn(task, seed, **{**spec["cesn"], **c.get("cesn", {})})
             if c["model"] == "darc" else None)
     settings = config_settings(c, spec)
-    run = reproduce.run_model(task, c["model"], seed, cesn, darc.target_sets(task), settings)
+    if "scaled_std" in c:
+        decisions = settings["episodes"] * darc.TASKS[task]["steps"] // darc.TASKS[task]["k"]
+        settings["ppo_kw"].update(scaled_std(c["scaled_std"], decisions))
+    sets = darc.target_sets(task)
+    with tempfile.TemporaryDirectory() as keep:    # the trained agent, for its saturation
+        run = reproduce.run_model(task, c["model"], seed, cesn, sets, settings, save_dir=keep)
+        agent = ppo_numpy.PPO.load(os.path.join(keep, f"{task}_{c['model']}_seed{seed}.npz"))
     s = reproduce.summarize(task, [run])[c["model"]]
     # "episodes": the budget asked for, as the log's rows have it (PPO trains whole updates).
     out = {"task": task, "config": name, "seed": seed, "joints": JOINTS,
            "episodes": settings["episodes"],
            "seconds": round(run["seconds"], 1), "test_collision_steps": s["collision_steps"],
            "final_std": run["history"]["std"][-1],
-           "max_approx_kl": max(run["history"]["approx_kl"]), "curve": run["curve"]}
+           "max_approx_kl": max(run["history"]["approx_kl"]), "curve": run["curve"],
+           "std_curve": run["history"]["std"][::max(1, len(run["history"]["std"]) // 10)],
+           "saturation": saturation(task, agent, cesn, sets["test"], settings)}
     if task == "circle":   # the mean radial error, and that of the approach and after it
         e = darc.radial_errors(run["test"]["paths"])[0]
         return {**out, "test": s["tracking_error_mean"], "heldout": None,
                 "first30": float(e[:30].mean()), "after30": float(e[30:].mean())}
     return {**out, "test": s["success"], "heldout": s["heldout_success"],
             "heldout_collision_steps": s["heldout_collision_steps"]}
+
+
+def saturation(task, agent, cesn, goals, settings):
+    """The share of the mean action's components beyond 0.95 over the test episodes: at the
+    box's edge the clipping absorbs the exploration noise."""
+    seen = []
+
+    def policy(obs):
+        seen.append(agent.act(obs))
+        return seen[-1]
+    darc.evaluate(policy, task, goals, cesn=cesn, k=settings["k"], env_kw=settings["env_kw"])
+    return round(float(np.mean(np.abs(np.concatenate(seen)) > 0.95)), 4)
 
 
 def run_job(args):     # imap_unordered passes one argument
