@@ -10,9 +10,17 @@ search bound and the trained models with each seed's CESN, in worker processes, 
 OUT/summary.json (results, settings and the numeric environment), OUT/models/, the figures
 and the GIF. load_trained() reads the models back without training.
 """
+import argparse
+import ast
+import contextlib
+import io
+import json
+import multiprocessing
 import os
 import platform
+import re
 import sys
+import time
 
 # PPO turns last-bit differences into other policies, and OpenBLAS (its GEMM kernels) and
 # NumPy (its exp, tanh, sin and cos loops) choose their code by CPU, so a machine with AVX-512
@@ -30,16 +38,7 @@ PINNED_AT_LOAD = "numpy" not in sys.modules or all(
     os.environ.get(name) == value for name, value in NUMERIC_PINS.items())
 os.environ.update(NUMERIC_PINS)
 
-import argparse  # noqa: E402  (after the pins)
-import ast  # noqa: E402
-import contextlib  # noqa: E402
-import io  # noqa: E402
-import json  # noqa: E402
-import multiprocessing  # noqa: E402
-import re  # noqa: E402
-import time  # noqa: E402
-
-import numpy as np  # noqa: E402
+import numpy as np  # noqa: E402  (after the pins)
 
 import darc  # noqa: E402
 import ppo_numpy  # noqa: E402
