@@ -17,6 +17,7 @@ those two beside it this file runs on its own:
 
 (TaskEnv's default action, "offset", with the PPO settings of ours' reaching DARC; each
 protocol's own settings are in experiments/protocols.py.)
+
 The paper's experiments, both protocols, figures and the `python darc.py` command are the
 reproduction, in experiments/ (protocols.py holds every setting of a run).
 """

@@ -3,8 +3,8 @@ pose, the same actions in both, the joint angles compared after every control st
 
 Needs Gymnasium's MuJoCo environments, which the project itself never imports; in a side venv:
 
-    python -m venv /tmp/mj && /tmp/mj/bin/pip install "gymnasium[mujoco]" -r requirements.txt
-    /tmp/mj/bin/python experiments/reacher_match.py [TRIALS]
+    d=$(mktemp -d) && python -m venv "$d" && "$d/bin/pip" install "gymnasium[mujoco]" -r requirements.txt
+    "$d/bin/python" experiments/reacher_match.py [TRIALS]
 
 Random torques uniform in +-0.05 and +-0.2, 50 steps, trials whose joint 2 stays 0.1 rad off
 its limit (MuJoCo's limit is soft, pymunk's hard); then a = (0.1, 0) and (1, 0) held 25 steps."""

@@ -170,7 +170,7 @@ def summarize(task, runs):
         entry["final_distance_mean"], entry["final_distance_sem"] = mean_sem(d)
         entry["path_length_mean"], entry["path_length_sem"] = mean_sem(cat("path_length"))
         if task == "circle":   # one value per run (the errors within a run are correlated)
-            per_run = [darc.radial_errors(r["test"]["paths"]).mean() for r in mine]
+            per_run = [darc.tracking_error(r["test"]) for r in mine]
             entry["tracking_error_mean"], entry["tracking_error_sem"] = mean_sem(per_run)
         if mine[0]["heldout"] is not None:
             held = cat("final_distance", "heldout")
@@ -281,23 +281,32 @@ def task_models(protocol, task, models=None):
     return [m for m in offered if (m not in ON_REQUEST if models is None else m in models)]
 
 
+def fresh_out(protocol, quick=False):
+    """A new folder for a run in the project's runs/ (git ignores it): results/ stays the
+    committed reference."""
+    return os.path.join(ROOT, "runs", f"{protocol}{'-quick' * quick}-"
+                        f"{time.strftime('%Y%m%d-%H%M%S')}")
+
+
 def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, models=None,
-             out="results", pool=None):
+             out=None, pool=None):
     """Stage 1 (a CESN per seed) and the protocol's models (or those of `models` it has) on a
     task, in the worker pool (one of 2 workers if None); writes the models, figures, GIF and
-    the task's entry of out/summary.json (its results and settings), returns (that entry,
-    runs)."""
+    the task's entry of out/summary.json (its results and settings; out None: fresh_out()),
+    returns (that entry, runs)."""
     if pool is None:
         with worker_pool(2) as pool:
             return run_task(task, protocol, quick, seeds, episodes, models, out, pool)
     spec, t0 = run_settings(protocol, task, quick, episodes), time.perf_counter()
+    out = out or fresh_out(protocol, quick)
     seeds, models = seeds or spec["seeds"], task_models(protocol, task, models)
     cesn_settings = spec["cesn"]
     first = pool.starmap(stage1, [(task, s, cesn_settings) for s in range(seeds)])
     cesns, sets = [c for c, _, _, _ in first], first[0][1]
     stage1_scores = {name: [scores[name] for _, _, _, scores in first]
                      for name in sets if task != "circle"}   # the CESN alone, per seed
-    print(f"[{task}, {protocol}] {seeds} CESN{'s' * (seeds > 1)} fitted in {time.perf_counter() - t0:.1f} s" + (
+    print(f"[{task}, {protocol}] {seeds} CESN{'s' * (seeds > 1)} fitted in "
+          f"{time.perf_counter() - t0:.1f} s" + (
         "; the CESN alone within 1 cm, per seed: " + ", ".join(
             f"{name} {'/'.join(map(str, hits))} of {len(sets[name])}"
             for name, hits in stage1_scores.items()) if stage1_scores else ""), flush=True)
@@ -412,8 +421,7 @@ def main(argv=None):
             task_models(args.protocol, task, models)
         except ValueError as e:
             parser.error(f"--models: {e}")
-    out = args.out or os.path.join(ROOT, "runs", f"{args.protocol}{'-quick' * args.quick}-"
-                                   f"{time.strftime('%Y%m%d-%H%M%S')}")
+    out = args.out or fresh_out(args.protocol, args.quick)
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
     with worker_pool(args.workers) as pool:
