@@ -67,17 +67,24 @@ class MLP:
         """Return the output and the list of layer inputs that backward() needs."""
         acts = [np.asarray(x, self.dtype)]
         for W, b in zip(self.W[:-1], self.b[:-1]):
-            acts.append(np.tanh(acts[-1] @ W + b))
+            # In place: on a full batch each fresh array costs more (its memory is new to the
+            # process) than the add or the tanh that fills it.
+            h = acts[-1] @ W
+            h += b
+            acts.append(np.tanh(h, out=h))
         return acts[-1] @ self.W[-1] + self.b[-1], acts
 
     def backward(self, acts, dy):
         """Write dLoss/dparams into self.grad, given dy = dLoss/dy."""
         dy = np.asarray(dy, self.dtype)
         for k in range(len(self.W) - 1, -1, -1):
-            self.dW[k][:] = acts[k].T @ dy
-            self.db[k][:] = dy.sum(axis=0)
+            np.matmul(acts[k].T, dy, out=self.dW[k])
+            np.add.reduce(dy, axis=0, out=self.db[k])
             if k > 0:
-                dy = (dy @ self.W[k].T) * (1.0 - acts[k] ** 2)   # tanh' = 1 - tanh^2
+                tanh_grad = acts[k] * acts[k]                       # tanh' = 1 - tanh^2
+                np.subtract(1.0, tanh_grad, out=tanh_grad)
+                dy = dy @ self.W[k].T
+                dy *= tanh_grad
 
 
 # ---------------------------------------------------------------------------------------
@@ -366,10 +373,14 @@ class PPO:
         approximate KL passes 1.5 target_kl; the critic's go on."""
         n, stats, policy_steps, stopped = len(obs), [], 0, False
         actor_grads = [self.actor.grad] + [self.log_std_grad] * (self.fixed_std is None)
+        obs = np.asarray(obs, self.actor.dtype)     # once, not at every forward pass
         for _ in range(self.epochs):
-            order = self.rng.permutation(n)
-            for start in range(0, n, self.minibatch_size):
-                idx = order[start:start + self.minibatch_size]
+            if self.minibatch_size >= n:    # a full batch: its order would change only rounding
+                batches = [slice(None)]
+            else:
+                order, size = self.rng.permutation(n), self.minibatch_size
+                batches = [order[i:i + size] for i in range(0, n, size)]
+            for idx in batches:
                 a = adv[idx]
                 if self.returns != "normalized_mc":
                     a = (a - a.mean()) / (a.std() + 1e-8)

@@ -20,15 +20,38 @@ task:
 # completed by PPO-PyTorch (nikhilbarhate99/PPO-PyTorch), whose structure and words the paper's
 # text matches (experiments/sweep_stage2.py holds the other reading, Spinning Up's; the
 # research record measures both): tanh layers (of 32 units, not its 64, which would take the
-# protocol past 3 hours), a tanh on the mean, a fixed std of 0.6 lowered by 0.05 every 250,000
-# steps down to 0.1, gamma 0.99, Monte Carlo returns standardised over the rollout with
-# advantage = return - V, loss -min(...) + 0.5 MSE - 0.01 entropy (vf_coef 1), PyTorch's Adam
-# epsilon and float32; no annealing, gradient clipping, or observation or reward normalisation.
+# protocol past 3 hours), a tanh on the mean, a fixed std (PPO-PyTorch's own: 0.6 lowered by
+# 0.05 every 250,000 steps down to 0.1; the protocol's runs explore from less, scaled_std
+# below), gamma 0.99, Monte Carlo returns standardised over the rollout with advantage =
+# return - V, loss -min(...) + 0.5 MSE - 0.01 entropy (vf_coef 1), PyTorch's Adam epsilon and
+# float32; no annealing, gradient clipping, or observation or reward normalisation.
 PAPER_PPO = dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size=2000,
                  gamma=0.99, clip=0.2, ent_coef=0.01, vf_coef=1.0, lr_actor=1e-3, lr_critic=1e-4,
                  anneal_lr=False, max_grad_norm=None, adam_eps=1e-8, normalize_obs=False,
                  scale_rewards=False, dtype="float32", returns="normalized_mc", fixed_std=0.6,
                  std_decay=(0.05, 250_000, 0.1), tanh_mean=True)
+# The paper gives no exploration, and the protocol's result turns on it. Its initial std is the
+# noise tube's (experiments/noise_tube.py; docs/research.md): the largest of 0.6, 0.3, 0.1 and
+# 0.05 at which the search's best plans, played with that noise on every action, still earn
+# more training reward than a = 0 (where a fresh policy starts) on the obstacle task. That is
+# 0.1 (-0.9 against -6.3, 4 seeds; at 0.2 -16.4 against -6.3). On reaching no std passes (the
+# reward favours staying at the base) and the circle has no search, so every run, DARC's and
+# the torque baseline's, explores from 0.1, as the paper uses one PPO.
+PAPER_STD = 0.1
+
+
+def scaled_std(s0, decisions):
+    """PPO-PyTorch's std schedule (0.6 lowered by 0.05 every 250,000 steps to 0.1: ten steps in
+    the first 5/6 of its 3,000,000) from s0 and scaled to a run of `decisions` decisions: s0
+    lowered by s0 / 12 every decisions / 12 to s0 / 6."""
+    return dict(fixed_std=s0, std_decay=(round(s0 / 12, 6), max(1, decisions // 12),
+                                         round(s0 / 6, 6)))
+
+
+def paper_ppo(decisions):
+    """PAPER_PPO exploring from PAPER_STD, its schedule scaled to a run of `decisions`."""
+    return {**PAPER_PPO, **scaled_std(PAPER_STD, decisions)}
+
 # Ours' PPO. Reaching: an episode has two decisions, so returns are Monte Carlo (gamma = lambda
 # = 1), updates come often (4 decisions per env, 30 epochs) and a small initial std explores
 # around the CESN alone. The obstacle task and the circle (20-60 decisions): CleanRL's
@@ -47,8 +70,8 @@ PROTOCOLS = {
             cesn=dict(feedback=False, augment=None, n_reservoir=600, spectral_radius=0.95,
                       leak=0.2, context_scale=0.3, feedback_scale=0.3, bias_scale=0.2, ridge=1e-6),
             darc=dict(episodes=50_000, num_envs=50, env_kw=dict(action="context"),
-                      ppo_kw=PAPER_PPO),
-            ppo=dict(episodes=200_000, num_envs=50, env_kw={}, ppo_kw=PAPER_PPO)),
+                      ppo_kw=paper_ppo(50_000 * 2)),
+            ppo=dict(episodes=200_000, num_envs=50, env_kw={}, ppo_kw=paper_ppo(200_000 * 2))),
         # With feedback a leak of 0.3 reproduces more (314/320 against 285/320 demonstrations;
         # the circle's CESN alone 17.7 against 34.8 mm). The circle reuses the obstacle
         # task's demonstrations, as the paper reuses its CESN.
@@ -57,15 +80,16 @@ PROTOCOLS = {
             cesn=dict(feedback=True, augment="paper", n_reservoir=300, spectral_radius=0.5,
                       leak=0.3, context_scale=0.3, feedback_scale=0.3, bias_scale=0.2, ridge=1.0),
             darc=dict(episodes=50_000, num_envs=50, env_kw=dict(action="context"),
-                      ppo_kw=PAPER_PPO),
-            ppo=dict(episodes=200_000, num_envs=50, env_kw={}, ppo_kw=PAPER_PPO)),
+                      ppo_kw=paper_ppo(50_000 * 20)),
+            ppo=dict(episodes=200_000, num_envs=50, env_kw={},
+                     ppo_kw=paper_ppo(200_000 * 20))),
         "circle": dict(
             seeds=3, search=None,
             cesn=dict(feedback=True, augment="paper", n_reservoir=300, spectral_radius=0.5,
                       leak=0.3, context_scale=0.3, feedback_scale=0.3, bias_scale=0.2, ridge=1.0),
             darc=dict(episodes=30_000, num_envs=50, env_kw=dict(action="context"),
-                      ppo_kw=PAPER_PPO),
-            ppo=dict(episodes=30_000, num_envs=50, env_kw={}, ppo_kw=PAPER_PPO)),
+                      ppo_kw=paper_ppo(30_000 * 60)),
+            ppo=dict(episodes=30_000, num_envs=50, env_kw={}, ppo_kw=paper_ppo(30_000 * 60))),
     },
     "ours": {
         "reach": dict(

@@ -15,7 +15,7 @@ import tempfile
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 # First: reproduce sets the numeric pins before NumPy loads (in this process and the workers).
 from experiments import reproduce  # noqa: E402  (the project's root, one folder up)
-from experiments.protocols import PAPER_PPO  # noqa: E402
+from experiments.protocols import PAPER_PPO, scaled_std  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -114,7 +114,7 @@ CONFIGS = {
        for model in ("darc", "ppo") for ref in ("spinning_up", "ppo_pytorch")
        for tag, width in (("_h64", dict(hidden=(64, 64))), ("_h32", dict(hidden=(32, 32))))},
     # The paper protocol's exploration, at the paper's episodes (the noise tube in the record):
-    # PPO-PyTorch's reading from a fixed std s0 on a scaled schedule (scaled_std, below), with
+    # PPO-PyTorch's reading from a fixed std s0 on a scaled schedule (protocols.scaled_std), with
     # its tanh on the mean or without; Spinning Up's reading at the paper's 32 x 32, its log
     # std learned from log s0, without a tanh or with.
     **{f"paper_darc_ppt_std{s0}{tag}": dict(protocol="paper", model="darc", scaled_std=s0,
@@ -125,14 +125,6 @@ CONFIGS = {
         ppo=dict(hidden=(32, 32), init_log_std=round(float(np.log(s0)), 4), tanh_mean=tanh))
        for s0 in (0.6, 0.3, 0.1, 0.05) for tag, tanh in (("", False), ("_tanh", True))},
 }
-
-
-def scaled_std(s0, steps):
-    """PPO-PyTorch's std schedule (0.6 lowered by 0.05 every 250,000 steps to 0.1: ten steps in
-    the first 5/6 of its 3,000,000) from s0 and scaled to a run of `steps` decisions: s0 lowered
-    by s0 / 12 every steps / 12 to s0 / 6."""
-    return dict(fixed_std=s0, std_decay=(round(s0 / 12, 6), max(1, steps // 12),
-                                         round(s0 / 6, 6)))
 
 
 def config_settings(config, spec):
