@@ -368,14 +368,15 @@ class PPO:
         return loss, stats
 
     def update(self, obs, act, logp, adv, ret):
-        """epochs passes of minibatch gradient steps over one rollout (flattened arrays). With
+        """epochs passes of minibatch gradient steps over one rollout (flattened arrays), each
+        pass in a new random order (a full batch in its own, as PPO-PyTorch takes it). With
         target_kl the policy's steps stop, as Spinning Up's do, at the first minibatch whose
         approximate KL passes 1.5 target_kl; the critic's go on."""
         n, stats, policy_steps, stopped = len(obs), [], 0, False
         actor_grads = [self.actor.grad] + [self.log_std_grad] * (self.fixed_std is None)
         obs = np.asarray(obs, self.actor.dtype)     # once, not at every forward pass
         for _ in range(self.epochs):
-            if self.minibatch_size >= n:    # a full batch: its order would change only rounding
+            if self.minibatch_size >= n:    # its order would change only the rounding
                 batches = [slice(None)]
             else:
                 order, size = self.rng.permutation(n), self.minibatch_size

@@ -528,6 +528,35 @@ def test_a_fixed_std_stays_fixed_and_follows_its_schedule():
         ppo.PPO(4, 2, returns="td")
 
 
+def test_a_full_batch_update_is_the_same_in_any_order_and_draws_nothing():
+    rng = np.random.default_rng(6)
+    obs, act = rng.standard_normal((64, 4)), rng.standard_normal((64, 2))
+    logp, adv, ret = -rng.random(64), rng.standard_normal(64), rng.standard_normal(64)
+    order = rng.permutation(64)
+    params = []
+    for idx in (slice(None), order):
+        agent = ppo.PPO(4, 2, rollout_steps=64, epochs=5, minibatch_size=64, seed=0)
+        state = agent.rng.bit_generator.state
+        agent.update(obs[idx], act[idx], logp[idx], adv[idx], ret[idx])
+        assert agent.rng.bit_generator.state == state     # no shuffle of a full batch
+        params.append(np.concatenate([agent.actor.params, agent.critic.params]))
+    assert np.allclose(*params, rtol=1e-9, atol=1e-12)
+
+
+def test_the_paper_protocols_std_falls_from_its_initial_std_over_each_run():
+    from experiments.protocols import PAPER_STD
+    for task, spec in PROTOCOLS["paper"].items():
+        for model in ("darc", "ppo"):
+            steps, k = darc.TASKS[task]["steps"], darc.TASKS[task]["k"]
+            decisions = spec[model]["episodes"] * steps // k
+            agent = ppo.PPO(4, 2, **spec[model]["ppo_kw"])
+            stds = []
+            for agent.total_steps in (0, decisions // 2, decisions - 1):   # its last rollout's
+                stds.append(agent.current_std())
+            assert stds[0] == PAPER_STD > stds[1] > stds[2], (task, model)
+            assert np.isclose(stds[2], PAPER_STD / 6, atol=1e-6), (task, model)
+
+
 def test_rewards_to_go_and_normalised_monte_carlo_returns_by_hand():
     rng = np.random.default_rng(4)
     T, n, gamma = 6, 2, 0.9

@@ -41,7 +41,7 @@ import darc
 import ppo_numpy
 import reacher2d as r2d
 from experiments import figures, reproduce
-from experiments.protocols import PROTOCOLS
+from experiments.protocols import PAPER_STD, PROTOCOLS
 
 RESULTS = {"paper": "results/paper", "ours": "results"}   # the committed runs
 t_start = time.perf_counter()
@@ -210,7 +210,9 @@ that holds every target the arm can reach (`action="context"`; a = target / 0.21
 alone); each episode's target is drawn uniformly from the 64 test targets; PPO runs with the
 paper's settings completed by PPO-PyTorch, the reference its text matches (`PAPER_PPO` in
 `experiments/protocols.py`: 2,000 transitions per update, 100 full-batch epochs, Adam 1e-3 / 1e-4,
-a fixed std of 0.6 that falls by 0.05 every 250,000 steps).
+a fixed std on PPO-PyTorch's schedule, scaled to the run). The paper gives no exploration: the
+std starts at 0.1, the largest that the reward still favours near the best contexts (the noise
+tube, `PAPER_STD`), and falls to a sixth of that over the run.
 
 **The project's changes** (`ours`, each measured in the research record): the action *changes* an
 offset from the target, o ← clip(o + d·a, -1, 1) from o = 0 and c = target + 0.2 m · o
@@ -396,9 +398,10 @@ the landscape its policy searches: the final distance to one test target for eve
 through the episode, over each protocol's action box, with seed 0's committed CESN. The paper's
 CESN takes the context alone and drives the arm open loop: neighbouring contexts send the arm to
 far-apart places, and the few that land within 1 cm (red) are isolated cells. Its policy starts
-at a = 0 (the base, the white dot) and explores with the fixed std of 0.6, 13 cm of context (the
-white circle): averaged over that, the reward has no slope toward the red cells, and the committed
-run's std never fell below 0.6 in its 100,000 reaching decisions. Ours' CESN takes the feedback:
+at a = 0 (the base, the white dot) and explores with a fixed std of 0.1, 2.1 cm of context (the
+white circle), that falls to a sixth of it over the run: around it the reward has no slope toward
+the red cells, and the committed run's DARC reaches none of the 128 test targets. Ours' CESN
+takes the feedback:
 the distance falls smoothly toward a basin next to the target, within the reach of its
 exploration from the CESN alone (c = target, std e^-1.5 of a 0.2 m offset, 4.5 cm). Ours' panel
 holds an offset from the target, c = target + 0.2 m · o, the contexts through which its
@@ -417,7 +420,7 @@ for ax, protocol, action in zip(axes, ("paper", "ours"), ("context", "offset")):
     mesh = ax.pcolormesh(cx, cy, held, norm=LogNorm(1e-3, 0.3), cmap="viridis_r", shading="nearest")
     ax.contour(cx, cy, held, levels=[darc.SUCCESS_RADIUS], colors="r")
     start = (0.0, 0.0) if protocol == "paper" else goal
-    spread = 0.6 * darc.ARM_REACH if protocol == "paper" else np.exp(-1.5) * darc.OFFSET_RANGE
+    spread = PAPER_STD * darc.ARM_REACH if protocol == "paper" else np.exp(-1.5) * darc.OFFSET_RANGE
     ax.plot(*start, "wo", ms=6)
     ax.add_patch(plt.Circle(start, spread, fill=False, color="w", lw=1.5))
     ax.plot(*goal, "kx", ms=10, mew=2)
