@@ -67,8 +67,8 @@ class MLP:
         """Return the output and the list of layer inputs that backward() needs."""
         acts = [np.asarray(x, self.dtype)]
         for W, b in zip(self.W[:-1], self.b[:-1]):
-            # In place: on a full batch each fresh array costs more (its memory is new to the
-            # process) than the add or the tanh that fills it.
+            # In place (h ends as tanh(h), the next layer's input): on a full batch each fresh
+            # array costs more (its memory is new to the process) than the add or the tanh.
             h = acts[-1] @ W
             h += b
             acts.append(np.tanh(h, out=h))
@@ -80,8 +80,8 @@ class MLP:
         for k in range(len(self.W) - 1, -1, -1):
             np.matmul(acts[k].T, dy, out=self.dW[k])
             np.add.reduce(dy, axis=0, out=self.db[k])
-            if k > 0:
-                tanh_grad = acts[k] * acts[k]                       # tanh' = 1 - tanh^2
+            if k > 0:     # acts[k] = tanh(h): tanh' = 1 - acts[k]^2
+                tanh_grad = acts[k] * acts[k]
                 np.subtract(1.0, tanh_grad, out=tanh_grad)
                 dy = dy @ self.W[k].T
                 dy *= tanh_grad
@@ -369,21 +369,22 @@ class PPO:
 
     def update(self, obs, act, logp, adv, ret):
         """epochs passes of minibatch gradient steps over one rollout (flattened arrays), each
-        pass in a new random order (a full batch in its own, as PPO-PyTorch takes it). With
+        pass in a new random order; a full batch (minibatch_size >= the rollout) keeps the
+        rollout's order, as PPO-PyTorch does. With
         target_kl the policy's steps stop, as Spinning Up's do, at the first minibatch whose
         approximate KL passes 1.5 target_kl; the critic's go on."""
         n, stats, policy_steps, stopped = len(obs), [], 0, False
         actor_grads = [self.actor.grad] + [self.log_std_grad] * (self.fixed_std is None)
         obs = np.asarray(obs, self.actor.dtype)     # once, not at every forward pass
         for _ in range(self.epochs):
-            if self.minibatch_size >= n:    # its order would change only the rounding
+            if self.minibatch_size >= n:    # a shuffle would change only the rounding
                 batches = [slice(None)]
             else:
                 order, size = self.rng.permutation(n), self.minibatch_size
                 batches = [order[i:i + size] for i in range(0, n, size)]
             for idx in batches:
                 a = adv[idx]
-                if self.returns != "normalized_mc":
+                if self.returns != "normalized_mc":    # PPO-PyTorch standardises the returns
                     a = (a - a.mean()) / (a.std() + 1e-8)
                 loss, s = self.loss_and_grad(obs[idx], act[idx], logp[idx], a, ret[idx])
                 if not np.isfinite(loss):

@@ -201,18 +201,21 @@ md(r'''
 ## 4. Stage 2: PPO chooses the context
 
 `darc.TaskEnv` holds a batch of arms and the frozen CESN. Its observation is the paper's state
-[cos q, sin q, q, q̇, p_target, p_tip]; every `k` = 25 steps the agent's action a ∈ [-1, 1]² sets the
-CESN's context, held for the next k steps, and the reward is the paper's Eq. 5 summed over them,
-α r_d + β r_s (+ r_o in collision), plus the bonus c − γL on success at the last step.
+[cos q, sin q, q, q̇, p_target, p_tip]; every `k` steps (reaching 25, the obstacle task and the
+circle 5) the agent's action a ∈ [-1, 1]² sets the CESN's context, held for the next k steps,
+and the reward is the paper's Eq. 5 summed over them, α r_d + β r_s (+ r_o in collision), plus
+the bonus c − γL on success at the last step.
 
 **The paper's method** (`--protocol paper`): the action *is* the context, c = 0.21 m · a, on a box
 that holds every target the arm can reach (`action="context"`; a = target / 0.21 m is the CESN
 alone); each episode's target is drawn uniformly from the 64 test targets; PPO runs with the
 paper's settings completed by PPO-PyTorch, the reference its text matches (`PAPER_PPO` in
 `experiments/protocols.py`: 2,000 transitions per update, 100 full-batch epochs, Adam 1e-3 / 1e-4,
-a fixed std on PPO-PyTorch's schedule, scaled to the run). The paper gives no exploration: the
-std starts at 0.1, the largest that the reward still favours near the best contexts (the noise
-tube, `PAPER_STD`), and falls to a sixth of that over the run.
+a fixed std on PPO-PyTorch's schedule, scaled to the run). The paper does not state its PPO's
+exploration: the std, DARC's and PPO on torques' alike, starts at 0.1 (`PAPER_STD`), the largest
+of 0.6, 0.3, 0.1 and 0.05 at which the best held contexts, replayed with that noise, still earn
+more reward than a = 0 on the obstacle task (the noise tube in the research record; on reaching
+no std does so beyond the noise), and falls to a sixth of that over the run.
 
 **The project's changes** (`ours`, each measured in the research record): the action *changes* an
 offset from the target, o ← clip(o + d·a, -1, 1) from o = 0 and c = target + 0.2 m · o
@@ -391,16 +394,19 @@ plt.show()
 display(Image(filename="results/obstacle.gif"))
 ''')
 md(r'''
-## 6. Why the paper protocol's DARC does not learn here
+## 6. Why the paper protocol's DARC does not learn to reach here
 
-On Reacher's joints the paper's method as written gives DARC 0/128 on reaching. The picture shows
+On Reacher's joints the paper's method as written gives DARC 0/128 on reaching (22/256 around the
+obstacle, where the CESN alone gets 58/256). The picture shows
 the landscape its policy searches: the final distance to one test target for every context held
 through the episode, over each protocol's action box, with seed 0's committed CESN. The paper's
 CESN takes the context alone and drives the arm open loop: neighbouring contexts send the arm to
 far-apart places, and the few that land within 1 cm (red) are isolated cells. Its policy starts
 at a = 0 (the base, the white dot) and explores with a fixed std of 0.1, 2.1 cm of context (the
 white circle), that falls to a sixth of it over the run: around it the reward has no slope toward
-the red cells, and the committed run's DARC reaches none of the 128 test targets. Ours' CESN
+the red cells, and the committed run's DARC reaches none of the 128 test targets. Even the red
+cells pay less than the base: their paths run 1.2 to 5.4 m (the search's successes, seed 0), so
+the bonus c − γL = 100 − 100 L is −22 to −440 (the research record's noise tube). Ours' CESN
 takes the feedback:
 the distance falls smoothly toward a basin next to the target, within the reach of its
 exploration from the CESN alone (c = target, std e^-1.5 of a 0.2 m offset, 4.5 cm). Ours' panel
@@ -431,8 +437,8 @@ for ax, protocol, action in zip(axes, ("paper", "ours"), ("context", "offset")):
 fig.colorbar(mesh, ax=axes, label="final distance to the target (m)")
 plt.show()
 std = summaries["paper"]["reach"]["darc"]["history"][0]["std"]
-print(f"the paper protocol's DARC, seed 0: policy std {std[0]:.2f} at its first update, "
-      f"{std[-1]:.2f} at its last ({len(std)} updates)")
+print(f"the paper protocol's DARC, seed 0: policy std {std[0]:.3f} at its first update, "
+      f"{std[-1]:.3f} at its last ({len(std)} updates)")
 ''')
 md(r'''
 ## 7. Your own target

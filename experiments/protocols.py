@@ -20,30 +20,33 @@ task:
 # completed by PPO-PyTorch (nikhilbarhate99/PPO-PyTorch), whose structure and words the paper's
 # text matches (experiments/sweep_stage2.py holds the other reading, Spinning Up's; the
 # research record measures both): tanh layers (of 32 units, not its 64, which would take the
-# protocol past 3 hours), a tanh on the mean, a fixed std (PPO-PyTorch's own: 0.6 lowered by
-# 0.05 every 250,000 steps down to 0.1; the protocol's runs explore from less, scaled_std
-# below), gamma 0.99, Monte Carlo returns standardised over the rollout with advantage =
-# return - V, loss -min(...) + 0.5 MSE - 0.01 entropy (vf_coef 1), PyTorch's Adam epsilon and
-# float32; no annealing, gradient clipping, or observation or reward normalisation.
+# protocol past 3 hours), a tanh on the mean, a fixed (not learned) std, here PPO-PyTorch's
+# own 0.6 lowered by 0.05 every 250,000 steps down to 0.1 (the protocol's runs replace it:
+# paper_ppo below, from PAPER_STD = 0.1; sweep_stage2 measures PPO-PyTorch's), gamma 0.99,
+# Monte Carlo returns standardised over the rollout with advantage = return - V, loss
+# -min(...) + 0.5 MSE - 0.01 entropy (vf_coef 1), PyTorch's Adam epsilon and float32; no
+# annealing, gradient clipping, or observation or reward normalisation.
 PAPER_PPO = dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size=2000,
                  gamma=0.99, clip=0.2, ent_coef=0.01, vf_coef=1.0, lr_actor=1e-3, lr_critic=1e-4,
                  anneal_lr=False, max_grad_norm=None, adam_eps=1e-8, normalize_obs=False,
                  scale_rewards=False, dtype="float32", returns="normalized_mc", fixed_std=0.6,
                  std_decay=(0.05, 250_000, 0.1), tanh_mean=True)
-# The paper gives no exploration, and the protocol's result turns on it. Its initial std is the
-# noise tube's (experiments/noise_tube.py; docs/research.md): the largest of 0.6, 0.3, 0.1 and
-# 0.05 at which the search's best plans, played with that noise on every action, still earn
-# more training reward than a = 0 (where a fresh policy starts) on the obstacle task. That is
-# 0.1 (-0.9 against -6.3, 4 seeds; at 0.2 -16.4 against -6.3). On reaching no std passes (the
-# reward favours staying at the base) and the circle has no search, so every run, DARC's and
-# the torque baseline's, explores from 0.1, as the paper uses one PPO.
+# The paper does not state its PPO's exploration, and the protocol's result turns on it. Its
+# initial std is the noise tube's (experiments/noise_tube.py; docs/research.md): the largest of
+# 0.6, 0.3, 0.1 and 0.05 at which the search's best plans, played with that noise on every
+# action, still earn more training reward than a = 0 (the context at the arm's base, where a
+# fresh policy starts) on the obstacle task. That is 0.1 (-0.9 against -6.3, 4 seeds; at 0.2
+# -16.4 against -6.3). On reaching the plans lose at sigma 0 (-37.9 against -8.7) and above it
+# differ from a = 0 by less than the noise, and the circle has no search, so every run, DARC's
+# and the torque baseline's, explores from 0.1, as the paper uses one PPO.
 PAPER_STD = 0.1
 
 
 def scaled_std(s0, decisions):
     """PPO-PyTorch's std schedule (0.6 lowered by 0.05 every 250,000 steps to 0.1: ten steps in
-    the first 5/6 of its 3,000,000) from s0 and scaled to a run of `decisions` decisions: s0
-    lowered by s0 / 12 every decisions / 12 to s0 / 6."""
+    the first 5/6 of its 3,000,000) from s0 and scaled to a run of `decisions` decisions in all
+    (episodes x decisions per episode): s0 lowered by s0 / 12 every decisions / 12 to s0 / 6.
+    PPO.current_std rounds each lowered std to 4 digits, not the floor: 0.0167, then 0.016667."""
     return dict(fixed_std=s0, std_decay=(round(s0 / 12, 6), max(1, decisions // 12),
                                          round(s0 / 6, 6)))
 
