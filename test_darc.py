@@ -551,7 +551,8 @@ def test_the_paper_protocols_std_falls_from_its_initial_std_over_each_run():
             decisions = spec[model]["episodes"] * steps // k
             agent = ppo.PPO(4, 2, **spec[model]["ppo_kw"])
             stds = []
-            for agent.total_steps in (0, decisions // 2, decisions - 1):   # its last rollout's
+            for steps in (0, decisions // 2, decisions - 1):   # the last: its last rollout's
+                agent.total_steps = steps
                 stds.append(agent.current_std())
             assert stds[0] == PAPER_STD > stds[1] > stds[2], (task, model)
             assert np.isclose(stds[2], PAPER_STD / 6, atol=1e-6), (task, model)
