@@ -5,15 +5,27 @@ Robot Skill Synthesis". This file is the method, top to bottom: the CESN (Eq. 1-
 the three tasks and their rewards (Eq. 5, Table 3), the vector env that stage 2 trains in,
 evaluation beside the PD controller, stage 2's training, and a search over held contexts that
 bounds what stage 2 can get from a CESN. The arm is reacher2d.py, the PPO ppo_numpy.py; with
-those two beside it this file runs on its own:
+those two beside it this file runs on its own (about 12 s on a 2-core machine):
 
-    cesn = fit_task_cesn("reach")                                      # stage 1
-    goals = target_sets("reach")["test"]
-    print(successes(evaluate(zero_action, "reach", goals, cesn=cesn)))  # the CESN alone: 12
-    agent, history = train("reach", goals, 3_000, cesn=cesn, ppo_kw=dict(  # stage 2, a minute
+    import os, platform
+    # Before NumPy loads, since it reads these then. PPO turns last-bit differences into other
+    # policies: one BLAS thread (a GEMM's threads change its last bits) and, on x86-64, the
+    # AVX2 code paths (AVX-512 rounds otherwise) make the numbers below the same everywhere.
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    if platform.machine().lower() in ("x86_64", "amd64"):
+        os.environ.update(OPENBLAS_CORETYPE="Haswell",
+                          NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL AVX512_SPR")
+    import darc
+
+    cesn = darc.fit_task_cesn("reach")                                          # stage 1
+    goals = darc.target_sets("reach")["test"]
+    alone = darc.evaluate(darc.zero_action, "reach", goals, cesn=cesn)
+    print(darc.successes(alone))                             # the CESN alone: 12 of the 64
+    model, history = darc.train("reach", goals, 3_000, cesn=cesn, ppo_kw=dict(  # stage 2
         rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3, lr_critic=1e-3,
         init_log_std=-1.5))
-    print(successes(evaluate(agent.act, "reach", goals, cesn=cesn)))    # DARC: 41 of the 64
+    print(darc.successes(model.evaluate(goals)))             # DARC: 34 of the 64
+    model.save("reach_darc.npz")      # one file: darc.load_model("reach_darc.npz").evaluate(goals)
 
 (TaskEnv's default action, "offset", with the PPO settings of ours' reaching DARC; each
 protocol's own settings are in experiments/protocols.py.)
@@ -22,7 +34,9 @@ The paper's experiments, both protocols, figures and the `python darc.py` comman
 reproduction, in experiments/ (protocols.py holds every setting of a run).
 """
 import copy
+import hashlib
 import json
+import zipfile
 
 import numpy as np
 
@@ -205,47 +219,181 @@ class CESN:
         return out
 
     # The fixed weights follow from the configuration and its seed; what fit() computed is
-    # stored (its last digits depend on the BLAS's thread count, so it is not refitted).
+    # stored (its last digits depend on the BLAS's thread count, so it is not refitted), with a
+    # checksum of the regenerated weights: a NumPy whose random stream or eigenvalue solver
+    # differs would otherwise load another reservoir without a word.
     _FITTED = ("W_out", "c_center", "c_half", "f_center", "f_half")
+    _REGENERATED = ("W_x", "W_c", "W_f", "W_u", "W_b")
+    FORMAT = "darc.CESN/3"
 
-    def save(self, path):
+    def checksum(self):
+        """SHA-256 of the weights that the configuration and its seed regenerate."""
+        digest = hashlib.sha256()
+        for name in self._REGENERATED:
+            digest.update(np.ascontiguousarray(getattr(self, name), np.float64).tobytes())
+        return digest.hexdigest()
+
+    def arrays(self):
+        """What save() writes: format, configuration, checksum and the fitted arrays."""
         if self.W_out is None:
             raise ValueError("fit() the CESN before saving it")
-        np.savez(path, format=np.array("darc.CESN/2"), config=np.array(json.dumps(self.config)),
-                 **{name: getattr(self, name) for name in self._FITTED})
+        return {"format": np.array(self.FORMAT), "config": np.array(json.dumps(self.config)),
+                "checksum": np.array(self.checksum()),
+                **{name: getattr(self, name) for name in self._FITTED}}
+
+    def save(self, path):
+        np.savez(path, **self.arrays())
 
     @classmethod
-    def load(cls, path):
+    def from_arrays(cls, data, source="the arrays"):
+        """The CESN that arrays() described; a ValueError if they are not such, or if the
+        weights regenerated from the configuration differ from the ones saved."""
         try:
-            data = np.load(path, allow_pickle=False)
-            if str(data["format"]) != "darc.CESN/2":
-                raise KeyError("format")
+            if str(data["format"]) != cls.FORMAT:
+                raise KeyError(f"format {str(data['format'])!r}, not {cls.FORMAT!r}")
             cesn = cls(**json.loads(str(data["config"])))
             shapes = {"W_out": (cesn.n_output, cesn.n_reservoir + 1)}   # the others: as built
             for name in cls._FITTED:
                 if data[name].shape != shapes.get(name, np.shape(getattr(cesn, name))):
                     raise ValueError(f"{name} has shape {data[name].shape}")
-                setattr(cesn, name, data[name])
-        except (KeyError, ValueError, TypeError, OSError) as e:
-            raise ValueError(f"{path} is not a file written by CESN.save ({e})") from None
+                setattr(cesn, name, np.array(data[name], float))
+        except (KeyError, ValueError, TypeError) as e:
+            raise ValueError(f"{source} is not a CESN written by CESN.save ({e})") from None
+        if cesn.checksum() != str(data["checksum"]):
+            raise ValueError(f"{source}: this NumPy regenerates other reservoir weights from the "
+                             "saved configuration than the ones saved (checksum differs); the "
+                             "CESN must be fitted again here")
         return cesn
+
+    @classmethod
+    def load(cls, path):
+        return cls.from_arrays(read_npz(path, "CESN.save"), path)
+
+
+def read_npz(path, writer):
+    """Every array of an .npz file, as a dict; a ValueError naming `writer` if it is none."""
+    try:
+        data = np.load(path, allow_pickle=False)
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise ValueError("an .npy array, not an .npz archive")
+        with data:
+            return dict(data)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise ValueError(f"{path} is not a file written by {writer} ({e})") from None
 
 
 # ---------------------------------------------------------------------------------------
 # Stage 2's tasks (paper Sections 4-5, rewards of Eq. 5 and Table 3)
 # ---------------------------------------------------------------------------------------
 OBSTACLE = r2d.Obstacle((0.15, 0.05), 0.02)
-# Per task: steps per episode T, decision period k and the reward weights of Table 3, named by
-# what they weigh: alpha_d r_d + beta_s r_s (running), bonus - gamma_L L or bonus - eta_p p_e
-# (terminal; the paper names the bonus c, the letter the context has here).
+# A task is a dict of these fields (task_spec checks one):
+#   steps, k          control steps per episode T, and the decision period k
+#   alpha_d, beta_s   the running reward's weights (Eq. 5, Table 3)
+#   bonus, gamma_L    reaching's terminal reward, bonus - gamma_L L on success (the paper names
+#                     the bonus c, the letter the context has here)
+#   eta_p, center, radius
+#                     tracking's terminal reward, bonus - eta_p p_e, and the circle tracked:
+#                     its centre (x, y) and radius in m (reaching: all three None)
+#   obstacle          a reacher2d.Obstacle, or None
+#   sector            reaching: the angles (deg) of the test and held-out targets (tracking: None)
+#   demo_steps        the length of the PD demonstrations that fit_task_cesn learns from
+# A changed copy is a new task, obeyed everywhere: dict(TASKS["circle"], radius=0.05).
 TASKS = {
-    "reach":    dict(steps=50, k=25, alpha_d=-1.0, beta_s=2.0, gamma_L=100.0, bonus=100.0,
-                     eta_p=None, obstacle=None),
-    "obstacle": dict(steps=100, k=5, alpha_d=-0.5, beta_s=1.0, gamma_L=100.0, bonus=100.0,
-                     eta_p=None, obstacle=OBSTACLE),
-    "circle":   dict(steps=300, k=5, alpha_d=-0.01, beta_s=0.01, gamma_L=None, bonus=10.0,
-                     eta_p=100.0, obstacle=OBSTACLE),
+    "reach":    dict(steps=50, k=25, alpha_d=-1.0, beta_s=2.0, bonus=100.0, gamma_L=100.0,
+                     eta_p=None, center=None, radius=None, obstacle=None,
+                     sector=(-45.0, 150.0), demo_steps=50),
+    "obstacle": dict(steps=100, k=5, alpha_d=-0.5, beta_s=1.0, bonus=100.0, gamma_L=100.0,
+                     eta_p=None, center=None, radius=None, obstacle=OBSTACLE,
+                     sector=(-30.0, 75.0), demo_steps=100),
+    # Circle tracking reuses the obstacle task's demonstrations (100 steps, same obstacle), as
+    # the paper reuses its CESN.
+    "circle":   dict(steps=300, k=5, alpha_d=-0.01, beta_s=0.01, bonus=10.0, gamma_L=None,
+                     eta_p=100.0, center=(0.0, 0.11), radius=0.07, obstacle=OBSTACLE,
+                     sector=None, demo_steps=100),
 }
+
+
+def task_spec(task):
+    """A task's dict, checked, from its name (a key of TASKS) or a dict of TASKS' fields.
+    A missing or unknown field, or one of the wrong type or shape, is a ValueError naming it.
+    The obstacle may also be given as (centre, radius[, sensor])."""
+    if isinstance(task, str):
+        if task not in TASKS:
+            raise ValueError(f"unknown task {task!r}: the tasks are {', '.join(TASKS)}, or a "
+                             "dict of their fields (darc.TASKS)")
+        task = TASKS[task]
+    if not isinstance(task, dict):
+        raise ValueError(f"a task is a name ({', '.join(TASKS)}) or a dict of TASKS' fields, "
+                         f"got {type(task).__name__}")
+    fields = TASKS["reach"].keys()
+    missing, unknown = [f for f in fields if f not in task], [f for f in task if f not in fields]
+    if missing or unknown:
+        raise ValueError(f"a task's fields are {', '.join(fields)}: "
+                         + "; ".join(f"{what} {', '.join(names)}" for what, names in
+                                     (("missing", missing), ("unknown", unknown)) if names))
+    spec = dict(task)
+
+    def number(name, positive=False, whole=False, optional=False):
+        v = spec[name]
+        if v is None and optional:
+            return
+        ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+        if not (ok and np.isfinite(v) and (v > 0 or not positive) and (v == int(v) or not whole)):
+            raise ValueError(f"task field {name!r} must be a finite{' positive' * positive}"
+                             f"{' whole' * whole} number{' or None' * optional}, got {v!r}")
+        spec[name] = int(v) if whole else float(v)
+
+    def pair(name):
+        v = np.asarray(spec[name], float) if spec[name] is not None else None
+        if v is None or v.shape != (2,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"task field {name!r} must be two finite numbers, got {spec[name]!r}")
+        spec[name] = tuple(v.tolist())
+
+    for name in ("steps", "k", "demo_steps"):
+        number(name, positive=True, whole=True)
+    for name in ("alpha_d", "beta_s", "bonus"):
+        number(name)
+    if spec["steps"] % spec["k"]:
+        raise ValueError(f"task field 'k' ({spec['k']}) must divide 'steps' ({spec['steps']})")
+    tracking = spec["eta_p"] is not None
+    kind = "tracking" if tracking else "reaching"
+    for name in ("eta_p", "center", "radius") if tracking else ("gamma_L", "sector"):
+        if spec[name] is None:    # a tracking task sets eta_p, center, radius; reaching the rest
+            raise ValueError(f"task field {name!r} is None, but a {kind} task needs it")
+    for name in ("gamma_L", "sector") if tracking else ("eta_p", "center", "radius"):
+        if spec[name] is not None:
+            raise ValueError(f"task field {name!r} must be None in a {kind} task "
+                             f"(eta_p {spec['eta_p']!r}), got {spec[name]!r}")
+    if tracking:
+        number("eta_p")
+        number("radius", positive=True)
+        pair("center")
+    else:
+        number("gamma_L")
+        pair("sector")
+    obstacle = spec["obstacle"]
+    if obstacle is not None and not isinstance(obstacle, r2d.Obstacle):
+        try:
+            spec["obstacle"] = r2d.Obstacle(*obstacle)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"task field 'obstacle' must be a reacher2d.Obstacle, (centre, "
+                             f"radius[, sensor]) or None, got {obstacle!r} ({e})") from None
+    return spec
+
+
+def is_tracking(task):
+    """True for a tracking task (scored by its circle), False for a reaching one."""
+    return task_spec(task)["eta_p"] is not None
+
+
+def task_json(task):
+    """A task as JSON-ready data (the obstacle as [centre, radius, sensor]), which task_spec
+    reads back."""
+    spec = task_spec(task)
+    o = spec["obstacle"]
+    return {**spec, "obstacle": None if o is None else [o.center.tolist(), o.radius, o.sensor]}
+
+
 STAY_RADIUS, SUCCESS_RADIUS, COLLISION_PENALTY = 0.005, 0.01, -10.0
 # What DARC's action a in [-1, 1]^2 means (TaskEnv's `action`):
 #   "context":   the context itself, c = ARM_REACH a: the paper's, on a box that holds every
@@ -259,14 +407,16 @@ ARM_REACH, OFFSET_RANGE = r2d.L1 + r2d.L2, 0.2      # m
 
 def running_reward(task, distance, collision):
     """Eq. 5: R_run = alpha_d r_d + beta_s r_s + r_o (r_s = 1 within 5 mm, r_o = -10 in
-    collision)."""
+    collision). task: a name or a dict (task_spec)."""
+    task = task_spec(task)
     return (task["alpha_d"] * distance + task["beta_s"] * (distance < STAY_RADIUS)
             + COLLISION_PENALTY * collision)
 
 
 def terminal_reward(task, final_distance, path_length, mean_error):
     """Reaching: bonus - gamma_L L if the final distance is under 1 cm (else 0); tracking:
-    bonus - eta_p p_e."""
+    bonus - eta_p p_e. task: a name or a dict (task_spec)."""
+    task = task_spec(task)
     if task["eta_p"] is not None:
         return task["bonus"] - task["eta_p"] * mean_error
     reached = final_distance < SUCCESS_RADIUS
@@ -277,9 +427,6 @@ def terminal_reward(task, final_distance, path_length, mean_error):
 # Target sets (paper Fig. 6a) and stage 1 for each task
 # ---------------------------------------------------------------------------------------
 DEMO_REGION = ((0.08, 0.18), (-20.0, 110.0))   # radius (m), angle (deg): demonstrated + margin
-CIRCLE_CENTER, CIRCLE_RADIUS = np.array([0.0, 0.11]), 0.07
-# The angles of the extrapolated targets; with the obstacle, the sector the obstacle shadows.
-EXTRAPOLATED_DEGREES = {"reach": (-45.0, 150.0), "obstacle": (-30.0, 75.0)}
 
 
 def polar_grid(radii, degrees):
@@ -312,41 +459,55 @@ def extrapolated_targets(n, seed, obstacle=None, degrees=(-45.0, 150.0), radii=(
     return out[:n]
 
 
-def circle_goals(steps=300):
-    """The moving target of circle tracking: once round the circle, counter-clockwise from its
-    lowest point, one position per control step (the tip should be there after step t)."""
+def circle_goals(task="circle"):
+    """A tracking task's moving target: once round its circle, counter-clockwise from the
+    lowest point, one position per control step (the tip should be there after step t);
+    shape (1, steps, 2)."""
+    spec = task_spec(task)
+    if spec["eta_p"] is None:
+        raise ValueError("circle_goals needs a tracking task (one with eta_p, center, radius)")
+    steps = spec["steps"]
     theta = -np.pi / 2 + 2 * np.pi * np.arange(1, steps + 1) / steps
-    return (CIRCLE_CENTER + CIRCLE_RADIUS * np.stack([np.cos(theta), np.sin(theta)], -1))[None]
+    circle = np.stack([np.cos(theta), np.sin(theta)], -1)
+    return (np.asarray(spec["center"]) + spec["radius"] * circle)[None]
 
 
-def target_sets(task):
-    """Dict of goal sets: train (the CESN's demonstrations), interp, test (the RL module trains
-    and is tested on it, as in the paper) and heldout (never trained on)."""
-    obstacle = TASKS[task]["obstacle"]
-    if task == "circle":
-        return {"test": circle_goals(TASKS[task]["steps"])}
+def training_targets(obstacle=None):
+    """The demonstrated targets (train) and the targets between them (interp): polar grids
+    over DEMO_REGION's core; with an obstacle, none at it, and extra ones on its far side."""
     train = polar_grid(np.linspace(0.10, 0.16, 5), np.linspace(0, 90, 10))
     interp = polar_grid(np.linspace(0.1075, 0.1525, 4), np.linspace(5, 85, 9))
-    if obstacle is not None:   # no target at the obstacle; extra ones on its far side
+    if obstacle is not None:
         train = train[clears(train, obstacle, 0.01)]
         far = polar_grid(np.linspace(0.12, 0.17, 4), np.linspace(25, 70, 16))
         far = far[clears(far, obstacle, 0.01)]
         train = np.vstack([train, far[np.linspace(0, len(far) - 1, 80 - len(train)).astype(int)]])
         interp = interp[clears(interp, obstacle, 0.01)]
-    degrees = EXTRAPOLATED_DEGREES[task]
+    return train, interp
+
+
+def target_sets(task):
+    """Dict of goal sets of a task (a name or a dict): train (the CESN's demonstrations), interp,
+    test (the RL module trains and is tested on it, as in the paper) and heldout (never trained
+    on), the last two in the task's sector; a tracking task's test is its circle (circle_goals)."""
+    spec = task_spec(task)
+    if spec["eta_p"] is not None:
+        return {"test": circle_goals(spec)}
+    train, interp = training_targets(spec["obstacle"])
     return {"train": train, "interp": interp,
-            "test": extrapolated_targets(64, 0, obstacle, degrees),
-            "heldout": extrapolated_targets(64, 1, obstacle, degrees)}
+            "test": extrapolated_targets(64, 0, spec["obstacle"], spec["sector"]),
+            "heldout": extrapolated_targets(64, 1, spec["obstacle"], spec["sector"])}
 
 
 def fit_task_cesn(task, seed=0, feedback=True, augment="relabel", **settings):
-    """Stage 1: PD demonstrations of the task's training targets -> a CESN with context (the
-    target) and, with feedback, (q, qdot), fitted with `augment` (CESN.fit); settings are
-    CESN's (its defaults otherwise). seed sets the reservoir and the augmentation noise. Circle
-    tracking reuses the obstacle task's demonstrations, as the paper reuses its CESN."""
-    source = "obstacle" if task == "circle" else task
-    demos = r2d.collect_demonstrations(target_sets(source)["train"], TASKS[source]["steps"],
-                                       TASKS[source]["obstacle"])
+    """Stage 1: PD demonstrations of the task's training targets (training_targets, with the
+    task's obstacle, demo_steps long) -> a CESN with context (the target) and, with feedback,
+    (q, qdot), fitted with `augment` (CESN.fit); settings are CESN's (its defaults otherwise).
+    seed sets the reservoir and the augmentation noise. task: a name or a dict (task_spec);
+    circle tracking's fields make it reuse the obstacle task's demonstrations."""
+    spec = task_spec(task)
+    demos = r2d.collect_demonstrations(training_targets(spec["obstacle"])[0], spec["demo_steps"],
+                                       spec["obstacle"])
     cesn = CESN(2, 4 if feedback else 0, 4, seed=seed, **settings)
     return cesn.fit(demos, augment=augment, seed=seed)
 
@@ -360,17 +521,24 @@ class TaskEnv:
     is the torque, held for k steps. The observation is the paper's state [cos q, sin q, q,
     qdot, p_target, p_tip] (reacher2d's order), plus the offset for "increment" and the share
     of the episode left (time_left). A decision's reward is the task's reward summed over its
-    k steps. Episodes end at the task's horizon (terminated:
-    it pays the terminal reward there) and restart at once with a new target (same-step
-    autoreset, the last observation in info["final_obs"]).
+    k steps. Episodes end at the task's horizon (terminated: it pays the terminal reward
+    there) and, with autoreset, restart at once with a new target (same-step autoreset, the
+    last observation in info["final_obs"], NaN in the rows of envs that go on); without it
+    (evaluate's), the envs wait for reset().
 
-    goals: (n, 2) static targets, or (n, steps, 2) moving ones. Training draws one for each
-    episode, uniformly (focus 0, the paper's) or, with focus f in (0, 1), goal g with
-    probability proportional to 1 - f s_g, s_g its running success rate; evaluate() runs each
-    goal once."""
+    task: a name or a dict (task_spec). goals: (n, 2) static targets, or (n, steps, 2) moving
+    ones. Training draws one for each episode, uniformly (focus 0, the paper's) or, with focus f
+    in (0, 1), goal g with probability proportional to 1 - f s_g, s_g its running success rate;
+    reset(options={"goal_indices": ...}) sets them (evaluate() runs each goal once). arms: a
+    callable (num_envs, obstacle) -> the vector arm (default reacher2d.Reacher2DVec; any class
+    with its q, qdot, fingertip, reset and step, such as a MuJoCo arm).
+
+    Gymnasium's vector-env conventions without importing Gymnasium: single_observation_space,
+    single_action_space (reacher2d.Box), their batched forms, reset(seed, options),
+    step(actions) -> (obs, reward, terminated, truncated, info), close()."""
 
     def __init__(self, task, goals, num_envs=16, cesn=None, k=None, seed=0, action=None,
-                 delta=None, time_left=False, focus=0.0):
+                 delta=None, time_left=False, focus=0.0, autoreset=True, arms=None):
         action = "offset" if cesn is not None and action is None else action
         if action not in ((None,) if cesn is None else ACTIONS):
             raise ValueError(f"action must be one of {ACTIONS} with a CESN, None without one "
@@ -381,23 +549,41 @@ class TaskEnv:
                              f"does), got action={action!r}, delta={delta!r}")
         if not 0 <= focus < 1:
             raise ValueError(f"focus must be in [0, 1), got {focus!r}")
+        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if cesn is not None and (cesn.W_out is None or cesn.n_output != 4 or cesn.n_context != 2
+                                 or cesn.n_feedback not in (0, 4) or cesn.n_input):
+            raise ValueError("cesn must be a fitted CESN with context (2), feedback (q, qdot) or "
+                             "none, no input u, and outputs (tip x, tip y, u1, u2)")
         self.action, self.delta = action, delta
         self.time_left, self.focus = bool(time_left), float(focus)
+        self.autoreset = bool(autoreset)
         self.obs_dim = r2d.OBS_DIM + 2 * (action == "increment") + self.time_left
-        self.task = TASKS[task] if isinstance(task, str) else task
+        self.task = task_spec(task)
         self.steps, self.k = self.task["steps"], k or self.task["k"]
-        if self.steps % self.k:
-            raise ValueError(f"k={self.k} must divide the episode length {self.steps}")
+        if not isinstance(self.k, (int, np.integer)) or self.k < 1 or self.steps % self.k:
+            raise ValueError(f"k={self.k!r} must be a positive divisor of the episode length "
+                             f"{self.steps}")
         goals = np.asarray(goals, float)
         if goals.ndim == 2:
             goals = np.repeat(goals[:, None], self.steps, axis=1)
-        if goals.ndim != 3 or goals.shape[1:] != (self.steps, 2):
-            raise ValueError(f"goals must have shape (n, 2) or (n, {self.steps}, 2)")
+        if goals.ndim != 3 or goals.shape[1:] != (self.steps, 2) or len(goals) == 0:
+            raise ValueError(f"goals must have shape (n, 2) or (n, {self.steps}, 2) with n >= 1, "
+                             f"got {goals.shape}")
+        if not np.all(np.isfinite(goals)):
+            raise ValueError("goals must be finite: they hold NaN or inf")
         # The env holds its own reservoir state (a shallow copy shares the CESN's weights), so
         # that evaluating during training does not disturb the training episodes.
-        self.goals, self.cesn, self.num_envs = goals, copy.copy(cesn), num_envs
+        self.goals, self.cesn, self.num_envs = goals, copy.copy(cesn), int(num_envs)
         self.rng = np.random.default_rng(seed)
-        self.arms = r2d.Reacher2DVec(num_envs, obstacle=self.task["obstacle"])
+        self.arms = (arms or r2d.Reacher2DVec)(self.num_envs, obstacle=self.task["obstacle"])
+        n, inf = self.num_envs, np.inf
+        self.single_observation_space = r2d.Box(np.full(self.obs_dim, -inf),
+                                                np.full(self.obs_dim, inf))
+        self.single_action_space = r2d.Box(-np.ones(r2d.ACT_DIM), np.ones(r2d.ACT_DIM))
+        self.observation_space = r2d.Box(np.full((n, self.obs_dim), -inf),
+                                         np.full((n, self.obs_dim), inf))
+        self.action_space = r2d.Box(-np.ones((n, r2d.ACT_DIM)), np.ones((n, r2d.ACT_DIM)))
         self.goal_index, self.t = np.zeros(num_envs, int), np.zeros(num_envs, int)
         self.path_length, self.error_sum = np.zeros(num_envs), np.zeros(num_envs)
         self.summed_offset = np.zeros((num_envs, 2))    # "increment": the offset o so far
@@ -430,20 +616,38 @@ class TaskEnv:
         """The CESN's context for action a (n, 2) while the target is at goal (n, 2)."""
         return ARM_REACH * a if self.action == "context" else goal + OFFSET_RANGE * a
 
-    def reset(self, seed=None, goal_indices=None):
+    def reset(self, seed=None, options=None):
+        """Start every env: options={"goal_indices": (num_envs,) ints} sets their goals (by
+        default drawn as in training). Returns (obs, {})."""
+        options = dict(options or {})
+        goal_indices = options.pop("goal_indices", None)
+        if options:
+            raise ValueError(f"reset takes only options['goal_indices'], got {sorted(options)}")
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         if self.cesn is not None:
             self.cesn.reset(self.num_envs)
         if goal_indices is None:
             goal_indices = self._draw(self.num_envs)
+        goal_indices = np.asarray(goal_indices)
+        if (goal_indices.shape != (self.num_envs,) or goal_indices.dtype.kind not in "iu"
+                or not np.all((0 <= goal_indices) & (goal_indices < len(self.goals)))):
+            raise ValueError(f"goal_indices must be {self.num_envs} integers in "
+                             f"[0, {len(self.goals)}), got {goal_indices.tolist()}")
         self._start(np.ones(self.num_envs, bool), goal_indices)
         return self._obs(), {}
 
-    def step(self, action, autoreset=True):
+    def close(self):
+        """Gymnasium's close(): nothing to release."""
+
+    def step(self, action):
+        """One decision in every env: action (num_envs, 2), clipped to [-1, 1], held for k
+        control steps. Returns (obs, reward, terminated, truncated, info)."""
         a = np.clip(np.asarray(action, float), -1.0, 1.0)
         if a.shape != (self.num_envs, 2) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite with shape ({self.num_envs}, 2)")
+        if np.any(self.t >= self.steps):
+            raise ValueError("an episode has ended (autoreset off): call reset() first")
         if self.action == "increment":
             self.summed_offset = a = np.clip(self.summed_offset + self.delta * a, -1.0, 1.0)
         reward, hits = np.zeros(self.num_envs), np.zeros(self.num_envs, int)
@@ -474,7 +678,7 @@ class TaskEnv:
                 "q": np.array(qs), "contexts": np.array(contexts),
                 "path_length": self.path_length.copy()}
         obs = self._obs()
-        if done.any() and autoreset:
+        if done.any() and self.autoreset:
             # An exponential average over each goal's episodes, rate 0.2 per episode; a goal
             # can end several at once (m of them, s successful): rate <- 0.8^m rate + ... s / m.
             n = len(self.goals)
@@ -503,12 +707,13 @@ def evaluate(policy, task, goals, cesn=None, k=None, env_kw=None):
     action (agent.act), or zero_action for the CESN alone. env_kw: TaskEnv's options. Returns
     per-episode arrays: final_distance, path_length, collision_steps, the fingertip and joint
     paths (n, steps + 1, 2), and with a CESN the contexts (n, steps, 2)."""
-    env = TaskEnv(task, goals, num_envs=len(goals), cesn=cesn, k=k, **(env_kw or {}))
-    obs, _ = env.reset(goal_indices=np.arange(len(goals)))
+    env = TaskEnv(task, goals, num_envs=len(goals), cesn=cesn, k=k, **(env_kw or {}),
+                  autoreset=False)
+    obs, _ = env.reset(options={"goal_indices": np.arange(len(goals))})
     paths, qs, contexts = [env.arms.fingertip[None]], [env.arms.q[None]], []
     collisions = np.zeros(len(goals), int)
     for _ in range(env.steps // env.k):
-        obs, _, _, _, info = env.step(policy(obs), autoreset=False)
+        obs, _, _, _, info = env.step(policy(obs))
         collisions += info["collision_steps"]
         paths.append(info["tips"])
         qs.append(info["q"])
@@ -522,8 +727,9 @@ def evaluate(policy, task, goals, cesn=None, k=None, env_kw=None):
 
 
 def evaluate_pd(task, goals):
-    """The PD controller (ground truth) on every goal, in evaluate()'s format."""
-    spec = TASKS[task]
+    """The PD controller (ground truth) on every goal, in evaluate()'s format. task: a name or
+    a dict (task_spec)."""
+    spec = task_spec(task)
     demos = r2d.collect_demonstrations(goals, spec["steps"], spec["obstacle"])
     home = r2d.forward_kinematics(np.array(r2d.HOME_Q))
     paths = np.stack([np.vstack([home, d["trajectory"][:, :2]]) for d in demos])
@@ -539,27 +745,96 @@ def successes(result):
     return int(np.sum(result["final_distance"] < SUCCESS_RADIUS))
 
 
-def radial_errors(paths):
-    """Circle tracking's error at every step: | |p - centre| - radius | (n, steps)."""
-    return np.abs(np.linalg.norm(paths[:, 1:] - CIRCLE_CENTER, axis=-1) - CIRCLE_RADIUS)
+def radial_errors(paths, task="circle"):
+    """A tracking task's error at every step, | |p - centre| - radius | with its circle's
+    centre and radius, for paths (n, steps + 1, 2) from the start: (n, steps)."""
+    spec = task_spec(task)
+    if spec["eta_p"] is None:
+        raise ValueError("radial_errors needs a tracking task (one with eta_p, center, radius)")
+    paths = np.asarray(paths, float)
+    if paths.ndim != 3 or paths.shape[1:] != (spec["steps"] + 1, 2):
+        raise ValueError(f"paths must have shape (n, {spec['steps'] + 1}, 2), got {paths.shape}")
+    centre = np.asarray(spec["center"])
+    return np.abs(np.linalg.norm(paths[:, 1:] - centre, axis=-1) - spec["radius"])
 
 
-def tracking_error(result):
-    """Circle tracking's score: the mean radial error over every step of every episode (m)."""
-    return float(radial_errors(result["paths"]).mean())
+def tracking_error(result, task="circle"):
+    """A tracking task's score: the mean radial error over every step of every episode (m)."""
+    return float(radial_errors(result["paths"], task).mean())
 
 
 def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, env_kw=None,
           ppo_kw=None, callback=None, log_every=5):
     """Stage 2: PPO on the task for `episodes` episodes (rounded down to whole PPO updates, at
     least one), DARC if cesn is given, else PPO on torques. env_kw goes to TaskEnv, ppo_kw to
-    ppo_numpy.PPO (whose defaults are CleanRL's). Returns the agent and its history (one entry
-    per PPO update)."""
+    ppo_numpy.PPO (whose defaults are CleanRL's); callback(agent, entry) to PPO.learn. Returns
+    the trained Model (its PPO agent is model.agent) and the history (one entry per PPO
+    update)."""
+    if not (isinstance(episodes, (int, np.integer)) and episodes >= 1):
+        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     env = TaskEnv(task, goals, num_envs=num_envs, cesn=cesn, k=k, seed=seed, **(env_kw or {}))
     agent = ppo_numpy.PPO(env.obs_dim, r2d.ACT_DIM, seed=seed, **(ppo_kw or {}))
     history = agent.learn(env, episodes * (env.steps // env.k), callback=callback,
                           log_every=log_every, seed=seed)
-    return agent, history
+    return Model(agent, task, cesn, k, env_kw), history
+
+
+class Model:
+    """A trained stage-2 model with everything it runs with: the PPO agent, the task (its
+    dict), the decision period k, TaskEnv's options and the CESN (None: PPO on torques).
+    save() writes all of it to one file, load_model() reads it back; evaluate(goals) needs no
+    other argument."""
+
+    FORMAT = "darc.Model/1"
+
+    def __init__(self, agent, task, cesn=None, k=None, env_kw=None):
+        # A one-arm env checks the options against the task and the CESN, and resolves them.
+        env = TaskEnv(task, np.zeros((1, 2)), num_envs=1, cesn=cesn, k=k, **(env_kw or {}))
+        if (agent.obs_dim, agent.act_dim) != (env.obs_dim, r2d.ACT_DIM):
+            raise ValueError(f"the agent observes {agent.obs_dim} and acts on {agent.act_dim} "
+                             f"numbers; with these options TaskEnv gives {env.obs_dim} and 2")
+        self.agent, self.task, self.cesn, self.k = agent, env.task, cesn, env.k
+        self.options = {"action": env.action, "delta": env.delta, "time_left": env.time_left,
+                        "focus": env.focus}
+
+    def act(self, obs):
+        """The policy's mean action (PPO.act)."""
+        return self.agent.act(obs)
+
+    def evaluate(self, goals, arms=None, **options):
+        """evaluate()'s dict for this model on goals. options (k and TaskEnv's) may repeat the
+        file's; one that contradicts it is a ValueError. arms: TaskEnv's (the simulator)."""
+        saved = {"k": self.k, **self.options}
+        clash = {key: value for key, value in options.items()
+                 if key not in saved or saved[key] != value}
+        if clash:
+            raise ValueError(f"this model runs with {saved}; {clash} contradicts it")
+        return evaluate(self.act, self.task, goals, cesn=self.cesn, k=self.k,
+                        env_kw={**self.options, "arms": arms})
+
+    def save(self, path):
+        """One .npz file: the task, k, the options, the agent's and the CESN's arrays."""
+        parts = [("agent.", self.agent.arrays())]
+        if self.cesn is not None:
+            parts.append(("cesn.", self.cesn.arrays()))
+        np.savez(path, format=np.array(self.FORMAT), task=np.array(json.dumps(task_json(self.task))),
+                 options=np.array(json.dumps({"k": self.k, **self.options})),
+                 **{prefix + name: a for prefix, arrays in parts for name, a in arrays.items()})
+
+
+def load_model(path):
+    """A Model from its file (Model.save), with its task, options, agent and CESN."""
+    data = read_npz(path, "Model.save")
+    part = lambda prefix: {k[len(prefix):]: v for k, v in data.items() if k.startswith(prefix)}
+    try:
+        if str(data["format"]) != Model.FORMAT:
+            raise KeyError(f"format {str(data['format'])!r}, not {Model.FORMAT!r}")
+        task, options = json.loads(str(data["task"])), json.loads(str(data["options"]))
+    except (KeyError, ValueError) as e:
+        raise ValueError(f"{path} is not a file written by Model.save ({e})") from None
+    agent = ppo_numpy.PPO.from_arrays(part("agent."), path)
+    cesn = CESN.from_arrays(part("cesn."), path) if "cesn.format" in data else None
+    return Model(agent, task, cesn, options.pop("k"), options)
 
 
 # ---------------------------------------------------------------------------------------
@@ -583,7 +858,8 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
     (m, phases, 2) for every goal. env_kw: TaskEnv's action options (default "offset").
     Returns evaluate()'s dict for each goal's best plan, with "plan" (n, phases, 2) and
     "rollouts" per goal."""
-    decisions = TASKS[task]["steps"] // TASKS[task]["k"]
+    spec = task_spec(task)
+    decisions = spec["steps"] // spec["k"]
     if hold is None:
         if not (isinstance(phases, int) and phases >= 1 and decisions % phases == 0):
             raise ValueError(f"phases must be a positive divisor of the {decisions} decisions")
@@ -622,7 +898,8 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
         m = plans.shape[1]
         out = evaluate(play(plans.reshape(n * m, phases, 2)), task, np.repeat(goals, m, axis=0),
                        cesn=cesn, env_kw=env_kw)
-        miss = radial_errors(out["paths"]).mean(1) if task == "circle" else out["final_distance"]
+        miss = (radial_errors(out["paths"], spec).mean(1) if spec["eta_p"] is not None
+                else out["final_distance"])
         score = (miss + 1.0 * out["collision_steps"]).reshape(n, m)
         rollouts += m
         order = np.argsort(score, axis=1)

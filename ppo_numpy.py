@@ -22,6 +22,7 @@ any reading sets; PPO's docstring gives each.
 """
 import json
 import time
+import zipfile
 
 import numpy as np
 
@@ -486,8 +487,10 @@ class PPO:
                      "time": time.perf_counter() - t_start, **stats}
             history.append(entry)
             if log_every and (update % log_every == 0 or update == n_updates - 1):
+                ended = (f"return {entry['mean_return']:9.3f}" if finished
+                         else "no episode ended")
                 print(f"steps {entry['steps']:>8d}  episodes {episodes:>6d}  "
-                      f"return {entry['mean_return']:9.3f}  std {entry['std']:.3g}  "
+                      f"{ended}  std {entry['std']:.3g}  "
                       f"kl {entry['approx_kl']:.4f}  "
                       f"clip {entry['clip_frac']:.3f}  expl.var {entry['explained_var']:6.3f}  "
                       f"{entry['sps']:7.0f} steps/s", flush=True)
@@ -511,31 +514,50 @@ class PPO:
         return ret - val, ret
 
     # -- saving --------------------------------------------------------------------------
+    FORMAT = "ppo_numpy/1"
+
+    def arrays(self):
+        """What save() writes: the format, the configuration and every learned number."""
+        return {"format": np.array(self.FORMAT), "config": np.array(json.dumps(self.config)),
+                "actor": self.actor.params, "critic": self.critic.params,
+                "log_std": self.log_std, "obs_mean": self.obs_rms.mean,
+                "obs_var": self.obs_rms.var, "obs_count": np.array(self.obs_rms.count),
+                "ret_var": np.array(self.ret_rms.var)}
+
     def save(self, path):
-        np.savez(path, format=np.array("ppo_numpy/1"), config=np.array(json.dumps(self.config)),
-                 actor=self.actor.params, critic=self.critic.params, log_std=self.log_std,
-                 obs_mean=self.obs_rms.mean, obs_var=self.obs_rms.var,
-                 obs_count=self.obs_rms.count, ret_var=self.ret_rms.var)
+        np.savez(path, **self.arrays())
+
+    @classmethod
+    def from_arrays(cls, data, source="the arrays"):
+        """The agent that arrays() described; a ValueError if they are not such."""
+        try:
+            if str(data["format"]) != cls.FORMAT:
+                raise KeyError(f"format {str(data['format'])!r}, not {cls.FORMAT!r}")
+            config = json.loads(str(data["config"]))
+            agent = cls(**config)
+            for name, dst in (("actor", agent.actor.params), ("critic", agent.critic.params),
+                              ("log_std", agent.log_std), ("obs_mean", agent.obs_rms.mean),
+                              ("obs_var", agent.obs_rms.var)):
+                if data[name].shape != dst.shape:
+                    raise ValueError(f"{name} has shape {data[name].shape}, expected {dst.shape}")
+                dst[:] = data[name]
+            agent.obs_rms.count = float(data["obs_count"])
+            agent.ret_rms.var = float(data["ret_var"])
+        except (KeyError, ValueError, TypeError) as e:
+            raise ValueError(f"{source} is not an agent written by PPO.save ({e})") from None
+        return agent
 
     @classmethod
     def load(cls, path):
         try:
             data = np.load(path, allow_pickle=False)
-            if str(data["format"]) != "ppo_numpy/1":
-                raise KeyError("format")
-            config = json.loads(str(data["config"]))
-        except (KeyError, ValueError, OSError) as e:
+            if not isinstance(data, np.lib.npyio.NpzFile):
+                raise ValueError("an .npy array, not an .npz archive")
+            with data:
+                arrays = dict(data)
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
             raise ValueError(f"{path} is not a file written by PPO.save ({e})") from None
-        agent = cls(**config)
-        for name, dst in (("actor", agent.actor.params), ("critic", agent.critic.params),
-                          ("log_std", agent.log_std), ("obs_mean", agent.obs_rms.mean),
-                          ("obs_var", agent.obs_rms.var)):
-            if data[name].shape != dst.shape:
-                raise ValueError(f"{path}: {name} has shape {data[name].shape}, "
-                                 f"expected {dst.shape} for {config}")
-            dst[:] = data[name]
-        agent.obs_rms.count, agent.ret_rms.var = float(data["obs_count"]), float(data["ret_var"])
-        return agent
+        return cls.from_arrays(arrays, path)
 
 
 # ---------------------------------------------------------------------------------------

@@ -608,6 +608,7 @@ for name, task, episodes, ppo_kw in (
                                 cesn=None if name == "k1" else cesn, k=1 if name == "k1" else None,
                                 num_envs=16, log_every=0, ppo_kw={**ppo_kw, "rollout_steps": 256},
                                 env_kw=None if name == "k1" else dict(action="context"))
+    agent = agent.agent      # the PPO inside the trained darc.Model
     out[name] = [len(history), float(agent.actor.params.sum()), float(agent.critic.params.sum()),
                  float(agent.log_std.sum()),
                  sum(h["mean_return"] for h in history if h["mean_return"] == h["mean_return"])]
@@ -705,7 +706,7 @@ def test_ppo_save_load_identical_actions(tmp_path):
     obs = np.random.default_rng(5).standard_normal((20, 4))
     assert np.array_equal(agent.act(obs), loaded.act(obs))
     np.savez(tmp_path / "other.npz", x=np.zeros(3))
-    with pytest.raises(ValueError, match="not a file written by PPO.save"):
+    with pytest.raises(ValueError, match="written by PPO.save"):
         ppo.PPO.load(tmp_path / "other.npz")
     data = dict(np.load(tmp_path / "agent.npz"))
     data["actor"] = data["actor"][:-1]
@@ -865,11 +866,11 @@ def test_task_env_actions_give_the_hand_computed_contexts_and_rewards():
     for action, contexts in by_hand_contexts.items():
         kw = {"alone": dict(action="offset"), "increment": dict(action="increment", delta=0.5)}.get(
             action, dict(action=action))
-        env = darc.TaskEnv("reach", goal, num_envs=1, cesn=cesn, **kw)
-        env.reset(goal_indices=[0])
+        env = darc.TaskEnv("reach", goal, num_envs=1, cesn=cesn, autoreset=False, **kw)
+        env.reset(options={"goal_indices": [0]})
         rewards, tips, seen = [], [env.arms.fingertip[0]], []
         for a in script if action != "alone" else [np.zeros((1, 2))] * 2:
-            obs, r, done, _, info = env.step(a, autoreset=False)
+            obs, r, done, _, info = env.step(a)
             rewards.append(r[0])
             tips.extend(info["tips"][:, 0])
             seen.append(info["contexts"][:, 0])
@@ -925,13 +926,13 @@ def test_collision_penalty_and_circle_terminal_reward_by_hand():
     # Torque baseline (no CESN) swinging the arm through the obstacle: -10 per step in collision.
     task = darc.TASKS["obstacle"]
     goal = np.array([[0.17, 0.09]])
-    env = darc.TaskEnv("obstacle", goal, num_envs=1, k=5)
-    env.reset(goal_indices=[0])
+    env = darc.TaskEnv("obstacle", goal, num_envs=1, k=5, autoreset=False)
+    env.reset(options={"goal_indices": [0]})
     arm = r2d.Reacher2D(obstacle=task["obstacle"])
     arm.reset(options={"target": goal[0]})
     hits = 0
     for _ in range(4):
-        _, r, _, _, info = env.step(np.array([[1.0, -0.3]]), autoreset=False)
+        _, r, _, _, info = env.step(np.array([[1.0, -0.3]]))
         by_hand = 0.0
         for _ in range(5):
             arm.step(np.array([1.0, -0.3]))
@@ -942,11 +943,11 @@ def test_collision_penalty_and_circle_terminal_reward_by_hand():
     assert hits > 0 and info["collision_steps"].sum() <= hits
     # Circle: the terminal reward of the last decision is c - eta * (mean distance to the target).
     goals = darc.circle_goals()
-    env = darc.TaskEnv("circle", goals, num_envs=1, k=5)
-    env.reset(goal_indices=[0])
+    env = darc.TaskEnv("circle", goals, num_envs=1, k=5, autoreset=False)
+    env.reset(options={"goal_indices": [0]})
     distances, total = [], 0.0
     for _ in range(60):
-        _, r, done, _, info = env.step(np.array([[0.0, 0.0]]), autoreset=False)
+        _, r, done, _, info = env.step(np.array([[0.0, 0.0]]))
         tips = info["tips"][:, 0]
         t0 = len(distances)
         distances.extend(np.linalg.norm(tips - goals[0, t0:t0 + 5], axis=1))
@@ -958,7 +959,7 @@ def test_collision_penalty_and_circle_terminal_reward_by_hand():
 
 
 def test_circle_goals_follow_the_circle_and_target_sets_are_sound():
-    g = darc.circle_goals(300)[0]
+    g = darc.circle_goals()[0]
     assert g.shape == (300, 2)
     assert np.allclose(np.linalg.norm(g - [0.0, 0.11], axis=1), 0.07)
     step = np.diff(np.unwrap(np.arctan2(g[:, 1] - 0.11, g[:, 0])))
@@ -1022,9 +1023,9 @@ def test_increment_actions_integrate_the_context_and_extend_the_observation():
     goals = darc.target_sets("reach")["test"][:4]
     env = darc.TaskEnv("reach", goals, num_envs=4, cesn=cesn, action="increment", delta=0.25,
                        time_left=True)
-    obs, _ = env.reset(goal_indices=np.arange(4))
+    obs, _ = env.reset(options={"goal_indices": np.arange(4)})
     assert obs.shape == (4, r2d.OBS_DIM + 3) and np.allclose(obs[:, -1], 1.0)
-    obs, *_ = env.step(np.full((4, 2), 0.8), autoreset=False)
+    obs, *_ = env.step(np.full((4, 2), 0.8))
     assert np.allclose(env.summed_offset, 0.2) and np.allclose(obs[:, 12:14], 0.2)
     assert np.allclose(obs[:, -1], 0.5)
     zero = darc.evaluate(lambda obs: np.zeros((4, 2)), "reach", goals, cesn=cesn,
@@ -1042,7 +1043,7 @@ def test_focus_draws_unsolved_goals_more_and_tracks_success():
     env.success_rate[:] = [1.0, 1.0, 1.0, 0.0]
     share = np.mean(env._draw(20000) == 3)
     assert share == pytest.approx(1.0 / 1.3, abs=0.01)       # weights 0.1, 0.1, 0.1, 1
-    env.reset(goal_indices=np.array([0, 0, 1, 1, 2, 2, 3, 3]))
+    env.reset(options={"goal_indices": np.array([0, 0, 1, 1, 2, 2, 3, 3])})
     env.success_rate[:] = 1.0
     for _ in range(env.steps // env.k):                       # no torque: no goal is reached
         env.step(np.zeros((8, 2)))
@@ -1053,6 +1054,34 @@ def test_focus_draws_unsolved_goals_more_and_tracks_success():
     for bad in (-0.1, 1.0):
         with pytest.raises(ValueError, match="focus"):
             darc.TaskEnv("reach", goals, focus=bad)
+
+
+def test_the_docstring_example_runs_in_a_folder_of_the_three_files_and_prints_its_numbers(
+        tmp_path):
+    import re
+    import textwrap
+    doc = darc.__doc__
+    example = textwrap.dedent(doc[doc.index("    import os"):doc.index("\n\n(")])
+    promised = [int(n) for n in re.findall(r"# (?:the CESN alone|DARC): (\d+) of the 64", example)]
+    assert len(promised) == 2
+    for name in ("darc.py", "reacher2d.py", "ppo_numpy.py"):
+        shutil.copy(os.path.join(HERE, name), tmp_path)
+    # Its last comment's promise: the saved file alone evaluates as the model did.
+    script = example + ('\nprint(darc.successes(darc.load_model("reach_darc.npz")'
+                        '.evaluate(goals)))\n')
+    (tmp_path / "example.py").write_text(script)
+    # Nothing set in the environment: the example pins NumPy itself.
+    clean = {k: v for k, v in os.environ.items() if k not in reproduce.NUMERIC_PINS
+             and k not in ("PYTHONPATH", "NPY_DISABLE_CPU_FEATURES")}
+    run = subprocess.run([sys.executable, "example.py"], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=300, env=clean)
+    assert run.returncode == 0, run.stderr[-2000:]
+    printed = [int(line) for line in run.stdout.split("\n") if line.strip().isdigit()]
+    assert len(printed) == 3 and printed[2] == printed[1]
+    assert set(os.listdir(tmp_path)) - {"__pycache__"} == {
+        "darc.py", "reacher2d.py", "ppo_numpy.py", "example.py", "reach_darc.npz"}
+    if PINS_APPLY:      # elsewhere (no AVX2) NumPy takes other paths, and PPO other numbers
+        assert printed[:2] == promised, run.stdout
 
 
 def test_darc_works_copied_with_the_arm_and_the_ppo_alone(tmp_path):
@@ -1077,8 +1106,7 @@ def test_load_trained_reproduces_the_committed_reaching_success(tmp_path):
         code = ("import numpy as np, darc, sys; from experiments import reproduce; "
                 "t = reproduce.load_trained('reach', sys.argv[1]); "
                 "goals = darc.target_sets('reach')['test']; "
-                "print(sum(darc.successes(darc.evaluate(a.act, 'reach', goals, cesn=c, "
-                "env_kw=t['env']['darc'])) for a, c in zip(t['darc'], t['cesn'])))")
+                "print(sum(darc.successes(m.evaluate(goals)) for m in t['darc']))")
         run = subprocess.run([sys.executable, "-c", code, results], cwd=HERE,
                              capture_output=True, text=True, timeout=300)
         assert run.returncode == 0, run.stderr[-2000:]
@@ -1137,7 +1165,10 @@ def test_the_command_runs_a_task_end_to_end_and_refuses_what_a_protocol_lacks(tm
                           "--out", str(out)], cwd=HERE, capture_output=True, text=True,
                          timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
-    assert run.stdout.startswith("numeric environment of the workers: {")
+    lines = run.stdout.splitlines()
+    assert lines[:2] == [f"note: reach {m} trains 128 episodes, not 200: PPO trains whole updates"
+                         for m in ("darc", "ppo")]       # 256 decisions an update, 2 an episode
+    assert lines[2].startswith("numeric environment of the workers: {")
     assert "| darc |" in run.stdout
     entry = json.loads((out / "summary.json").read_text())["reach"]
     keys = {"success", "n", "final_distance_mean", "final_distance_sem", "path_length_mean",

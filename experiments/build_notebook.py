@@ -20,10 +20,10 @@ via Reinforcement Learning for Efficient Robot Skill Synthesis*) learns a skill 
    obstacle, or tracks a moving target.
 
 Every step below runs the project's own code: `reacher2d.py` (the arm), `ppo_numpy.py` (PPO),
-`darc.py` (the method) and `experiments/` (the reproduction). Nothing is trained here: the tables,
+`darc.py` (the method) and `experiments/` (the reproduction). Bar section 8, nothing is trained here: the tables,
 curves and trajectories come from the committed runs (`results/` for `python darc.py`,
 `results/paper/` for `python darc.py --protocol paper`). `python darc.py --quick` trains all
-three tasks in 76 s on a 2-core Xeon; "Run all" here takes about 15 s.
+three tasks in 76 s on a 2-core Xeon; "Run all" here takes about a minute, most of it section 8, which trains DARC on a new task.
 ''')
 code(r'''
 import os
@@ -238,13 +238,13 @@ task = darc.TASKS["reach"]
 reached = darc.evaluate(darc.zero_action, "reach", sets["train"], cesn=paper_cesn)["final_distance"]
 first = int(np.argmax(reached < darc.SUCCESS_RADIUS))   # the first training target it reaches
 goal = sets["train"][first:first + 1]
-env = darc.TaskEnv("reach", goal, num_envs=1, cesn=paper_cesn, action="context")
-obs, _ = env.reset(goal_indices=[0])
+env = darc.TaskEnv("reach", goal, num_envs=1, cesn=paper_cesn, action="context", autoreset=False)
+obs, _ = env.reset(options={"goal_indices": [0]})
 print("state s = [cos q, sin q, q, qdot, p_target, p_tip]:", np.round(obs[0], 3))
 tip, path = env.arms.fingertip[0], 0.0
 for decision in range(env.steps // env.k):
     a = goal / darc.ARM_REACH                               # the paper's action for "context = target"
-    obs, reward, done, _, info = env.step(a, autoreset=False)
+    obs, reward, done, _, info = env.step(a)
     tips = info["tips"][:, 0]                               # the k fingertip positions
     path += np.linalg.norm(np.diff(np.vstack([tip, tips]), axis=0), axis=1).sum()
     tip, d = tips[-1], np.linalg.norm(tips - goal[0], axis=1)
@@ -256,9 +256,10 @@ for decision in range(env.steps // env.k):
     assert np.isclose(reward[0], running + terminal)
 assert done[0] and d[-1] < darc.SUCCESS_RADIUS and terminal > 0   # the terminal reward was paid
 # Ours' "increment" action extends the state by the offset so far and the share of the episode left.
-ours_env = darc.TaskEnv("reach", goal, num_envs=1, cesn=cesn, **PROTOCOLS["ours"]["reach"]["darc"]["env_kw"])
-print("ours' observation:", ours_env.reset(goal_indices=[0])[0].shape[1], "numbers, the last three",
-      ours_env.step(np.array([[0.5, -0.5]]), autoreset=False)[0][0, -3:])
+ours_env = darc.TaskEnv("reach", goal, num_envs=1, cesn=cesn, autoreset=False,
+                        **PROTOCOLS["ours"]["reach"]["darc"]["env_kw"])
+print("ours' observation:", ours_env.reset()[0].shape[1], "numbers, the last three",
+      ours_env.step(np.array([[0.5, -0.5]]))[0][0, -3:])
 ''')
 md(r'''
 ### One PPO step by hand
@@ -376,17 +377,15 @@ for row, task in zip(axes, darc.TASKS):
     goals, net = goals[:3], models["cesn"][0]
     runs = {"pd": darc.evaluate_pd(task, goals),
             "cesn": darc.evaluate(darc.zero_action, task, goals, cesn=net),
-            "darc": darc.evaluate(models["darc"][0].act, task, goals, cesn=net,
-                                  k=models["k"]["darc"], env_kw=models["env"]["darc"]),
-            "ppo": darc.evaluate(models["ppo"][0].act, task, goals, k=models["k"]["ppo"],
-                                 env_kw=models["env"]["ppo"])}
+            "darc": models["darc"][0].evaluate(goals),     # with its own CESN, k and options
+            "ppo": models["ppo"][0].evaluate(goals)}
     for ax, (name, r) in zip(row, runs.items()):
         figures.draw_workspace(ax, darc.TASKS[task]["obstacle"])
         for i, path in enumerate(r["paths"]):
             ax.plot(*path.T, color=f"C{i}", lw=1)
             g = goals[i].reshape(-1, 2)
             ax.plot(*g.T, "k--" if task == "circle" else "kx", lw=0.8, ms=6)
-        score = (f"{darc.tracking_error(r) * 1000:.1f} mm" if task == "circle"
+        score = (f"{darc.tracking_error(r, task) * 1000:.1f} mm" if task == "circle"
                  else f"{darc.successes(r)}/{len(goals)} within 1 cm")
         ax.set_title(f"{task}, {name}: {score}", fontsize=9)
         ax.set_xticks([]); ax.set_yticks([])
@@ -461,9 +460,8 @@ else:
     net = models["cesn"][0]       # seed 0's CESN, which seed 0's DARC was trained with
     runs = {"pd": darc.evaluate_pd("reach", goal),
             "cesn": darc.evaluate(darc.zero_action, "reach", goal, cesn=net),
-            "darc": darc.evaluate(models["darc"][0].act, "reach", goal, cesn=net,
-                                  env_kw=models["env"]["darc"]),
-            "ppo": darc.evaluate(models["ppo"][0].act, "reach", goal, env_kw=models["env"]["ppo"])}
+            "darc": models["darc"][0].evaluate(goal),
+            "ppo": models["ppo"][0].evaluate(goal)}
     fig, ax = plt.subplots(figsize=(4.5, 4.5)); figures.draw_workspace(ax, None)
     for name, r in runs.items():
         ax.plot(*r["paths"][0].T, color=figures.COLORS[name],
@@ -472,6 +470,44 @@ else:
     gif = os.path.join(tempfile.mkdtemp(), "my_target.gif")
     figures.animate("reach", runs, goal, gif, stride=5, dpi=50)
     display(Image(filename=gif))
+''')
+md(r'''
+## 8. Your own task
+
+A task is a value: a dict of `darc.TASKS`' fields, and a changed copy of one is a new task that
+every function obeys (its steps, k, rewards, obstacle and circle). The paper's claim is that the
+RL module extends the action repertoire without new data collection. Here the committed circle
+CESN (seed 0, stage 1 of ours' circle run, fitted to the obstacle task's point-to-point
+demonstrations) tracks a circle it was never shown: radius 4 cm instead of 7, centred at
+(-3, 13) cm instead of (0, 11). Alone, with the moving target as its context, it lags and cuts
+the circle short. DARC's stage 2 trains on the new circle here, from scratch, at ours' circle
+settings for 1,600 episodes (under a minute on a 2-core machine), and tracks it more closely.
+Change `my_task` and run the cell again to try another circle: the arm must be able to reach it
+(1 to 21 cm from the base).
+''')
+code(r'''
+my_task = dict(darc.TASKS["circle"], center=(-0.03, 0.13), radius=0.04)   # metres
+net, goals = trained["ours"]["circle"]["cesn"][0], darc.circle_goals(my_task)
+spec = PROTOCOLS["ours"]["circle"]["darc"]       # offset actions, 64 arms, its PPO settings
+t0 = time.perf_counter()
+model, history = darc.train(my_task, goals, 1600, cesn=net, seed=0, num_envs=spec["num_envs"],
+                            env_kw=spec["env_kw"], ppo_kw=spec["ppo_kw"], log_every=0)
+print(f"stage 2 on my_task: {history[-1]['episodes']} episodes in {time.perf_counter() - t0:.0f} s")
+runs = {"pd": darc.evaluate_pd(my_task, goals),
+        "cesn": darc.evaluate(darc.zero_action, my_task, goals, cesn=net),
+        "darc": model.evaluate(goals)}
+error = {name: darc.tracking_error(r, my_task) for name, r in runs.items()}
+fig, ax = plt.subplots(figsize=(4.5, 4.5)); figures.draw_workspace(ax, my_task["obstacle"])
+ax.plot(*goals[0].T, color="0.6", lw=4, alpha=0.6, label="the target's circle")
+for name, r in runs.items():
+    ax.plot(*r["paths"][0].T, color=figures.COLORS[name], lw=1.2,
+            label=f"{name}: mean radial error {error[name] * 1000:.1f} mm")
+(x, y), r = my_task["center"], my_task["radius"]
+ax.set_xlim(x - 2 * r, x + 2 * r); ax.set_ylim(y - 2 * r, y + 2 * r)   # the circle, close up
+ax.set_title("my_task: the paths close up (they start at HOME_Q)", fontsize=9)
+ax.legend(fontsize=7, loc="lower left"); plt.show()
+print({name: f"{e * 1000:.1f} mm" for name, e in error.items()}, "mean radial error")
+assert error["darc"] < error["cesn"]      # DARC tracks the new circle better than the CESN alone
 print(f"the notebook ran in {time.perf_counter() - t_start:.0f} s")
 ''')
 

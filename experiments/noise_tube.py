@@ -44,13 +44,13 @@ def under_noise(task, goals, cesn, env_kw, plan, sigma, draws, seed):
     rewards PPO sums, terminal included), the share within 1 cm and the collision steps."""
     n = len(goals)
     env = darc.TaskEnv(task, np.repeat(goals, draws, axis=0), num_envs=n * draws, cesn=cesn,
-                       **env_kw)
-    env.reset(goal_indices=np.arange(n * draws))
+                       autoreset=False, **env_kw)
+    env.reset(options={"goal_indices": np.arange(n * draws)})
     rng = np.random.default_rng(seed)
     total, hits = np.zeros(n * draws), 0
     for d in range(plan.shape[1]):
         a = np.repeat(plan[:, d], draws, axis=0) + sigma * rng.standard_normal((n * draws, 2))
-        _, reward, _, _, info = env.step(np.clip(a, -1.0, 1.0), autoreset=False)
+        _, reward, _, _, info = env.step(np.clip(a, -1.0, 1.0))
         total, hits = total + reward, hits + info["collision_steps"].sum()
     return float(total.mean()), float(np.mean(info["distance"] < darc.SUCCESS_RADIUS)), int(hits)
 

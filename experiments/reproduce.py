@@ -13,12 +13,14 @@ and the GIF. load_trained() reads the models back without training.
 import argparse
 import ast
 import contextlib
+import inspect
 import io
 import json
 import multiprocessing
 import os
 import platform
 import re
+import subprocess
 import sys
 import time
 
@@ -84,7 +86,7 @@ def worker_pool(workers):
 # ---------------------------------------------------------------------------------------
 def task_score(task, result):
     """What the tables report: successes within 1 cm, or for the circle the tracking error (m)."""
-    return darc.tracking_error(result) if task == "circle" else darc.successes(result)
+    return darc.tracking_error(result, task) if task == "circle" else darc.successes(result)
 
 
 def stage1(task, seed, cesn_settings):
@@ -139,7 +141,7 @@ def run_model(task, model, seed, cesn, sets, settings=None, save_dir=None):
         history = {key: [round(u[key], 6) if key != "episodes" else u[key] for u in updates]
                    for key in HISTORY}
         held = run(agent, sets["heldout"]) if "heldout" in sets else None
-        if save_dir is not None:
+        if save_dir is not None:    # one file (darc.Model): the agent, task, options and CESN
             agent.save(os.path.join(save_dir, f"{task}_{model}_seed{seed}.npz"))
     return {"task": task, "model": model, "seed": seed, "test": test, "heldout": held,
             "curve": curve, "history": history, "seconds": time.perf_counter() - t0,
@@ -170,7 +172,7 @@ def summarize(task, runs):
         entry["final_distance_mean"], entry["final_distance_sem"] = mean_sem(d)
         entry["path_length_mean"], entry["path_length_sem"] = mean_sem(cat("path_length"))
         if task == "circle":   # one value per run (the errors within a run are correlated)
-            per_run = [darc.tracking_error(r["test"]) for r in mine]
+            per_run = [darc.tracking_error(r["test"], task) for r in mine]
             entry["tracking_error_mean"], entry["tracking_error_sem"] = mean_sem(per_run)
         if mine[0]["heldout"] is not None:
             held = cat("final_distance", "heldout")
@@ -222,24 +224,29 @@ def markdown_table(task, summary):
 # ---------------------------------------------------------------------------------------
 # Trained models, read back
 # ---------------------------------------------------------------------------------------
-def load_trained(task, directory=os.path.join(ROOT, "results"), seeds=None):
-    """The models a run of `python darc.py` trained for a task, without training, as its
-    summary.json records them: {"cesn": [CESN per seed], "darc": [PPO per seed], "ppo": [...],
-    ..., "env": each model's TaskEnv options, "k": each model's decision period (None: the
-    task's), "protocol"}, for the given seeds (default: all). Seed s of a model ran with CESN s."""
+def load_trained(task, directory="results", seeds=None):
+    """The models a run of `python darc.py` trained for a task, read back without training:
+    {"cesn": [CESN per seed], "darc": [darc.Model per seed], "ppo": [...], ..., "protocol"} for
+    the given seeds (default: all, as summary.json records them). A Model holds its task,
+    options and CESN: model.evaluate(goals). Seed s of a model ran with CESN s. A relative
+    directory that is not one from here is read from the project's folder ("results",
+    "results/paper": the committed runs)."""
+    if task not in darc.TASKS:
+        raise ValueError(f"unknown task {task!r}: a run has {', '.join(darc.TASKS)}")
+    if not os.path.isabs(directory) and not os.path.isdir(directory):
+        directory = os.path.join(ROOT, directory)
     try:
         with open(os.path.join(directory, "summary.json")) as f:
             settings = json.load(f)[task]["settings"]
         path = lambda model, s: os.path.join(directory, "models", f"{task}_{model}_seed{s}.npz")
         seeds = range(settings["seeds"]) if seeds is None else seeds
-        out = {"cesn": [darc.CESN.load(path("cesn", s)) for s in seeds], "env": {}, "k": {},
+        out = {"cesn": [darc.CESN.load(path("cesn", s)) for s in seeds],
                "protocol": settings["protocol"]}
         for m in (m for m in settings["models"] if m in TRAINED):
-            out[m] = [ppo_numpy.PPO.load(path(m, s)) for s in seeds]
-            out["env"][m], out["k"][m] = settings[m].get("env_kw", {}), settings[m].get("k")
+            out[m] = [darc.load_model(path(m, s)) for s in seeds]
     except (OSError, KeyError, TypeError, ValueError) as e:
         raise ValueError(f"no trained models for {task!r} in {directory} ({e!r}); "
-                         f"`python darc.py {task}` writes them") from None
+                         f"`python darc.py {task} --out DIRECTORY` writes them") from None
     return out
 
 
@@ -281,6 +288,34 @@ def task_models(protocol, task, models=None):
     return [m for m in offered if (m not in ON_REQUEST if models is None else m in models)]
 
 
+# The committed reference runs: only a protocol's full run, asked to --overwrite, writes there.
+COMMITTED = {"ours": os.path.join("results"), "paper": os.path.join("results", "paper")}
+
+
+def check_out(out, protocol, full, overwrite):
+    """Refuse (ValueError), before anything runs, a run that would write into results/ (the
+    committed runs) unless it is its protocol's full run into its own folder, results/ for ours,
+    results/paper/ for the paper's, and asks to overwrite it."""
+    real, results = os.path.realpath(out), os.path.realpath(os.path.join(ROOT, "results"))
+    if real != results and not real.startswith(results + os.sep):
+        return
+    own = os.path.realpath(os.path.join(ROOT, COMMITTED[protocol]))
+    if real == own and full and overwrite:
+        return
+    if real not in [os.path.realpath(os.path.join(ROOT, d)) for d in COMMITTED.values()]:
+        why = "only results/ and results/paper/ take a run, each its protocol's"
+    elif real != own:
+        why = f"it holds the other protocol's run, not {protocol!r}'s"
+    elif not full:
+        why = "only the protocol's full run (no --quick, --seeds, --episodes or --models) goes there"
+    else:
+        why = "the command must say --overwrite"
+    raise ValueError(f"{os.path.relpath(out)} is the committed reference, and this run may not "
+                     f"write into it: {why}. Use another --out (by default a new folder in "
+                     f"runs/), or `python darc.py --protocol {protocol} --out "
+                     f"{COMMITTED[protocol]} --overwrite` to replace it with a full run.")
+
+
 def fresh_out(protocol, quick=False):
     """A new folder for a run in the project's runs/ (git ignores it): results/ stays the
     committed reference."""
@@ -289,16 +324,18 @@ def fresh_out(protocol, quick=False):
 
 
 def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, models=None,
-             out=None, pool=None):
+             out=None, pool=None, overwrite=False):
     """Stage 1 (a CESN per seed) and the protocol's models (or those of `models` it has) on a
     task, in the worker pool (one of 2 workers if None); writes the models, figures, GIF and
     the task's entry of out/summary.json (its results and settings; out None: fresh_out()),
-    returns (that entry, runs)."""
+    returns (that entry, runs). Into results/ only as check_out allows."""
+    out = out or fresh_out(protocol, quick)
+    full = not quick and seeds is None and episodes is None and models is None
+    check_out(out, protocol, full, overwrite)
     if pool is None:
         with worker_pool(2) as pool:
-            return run_task(task, protocol, quick, seeds, episodes, models, out, pool)
+            return run_task(task, protocol, quick, seeds, episodes, models, out, pool, overwrite)
     spec, t0 = run_settings(protocol, task, quick, episodes), time.perf_counter()
-    out = out or fresh_out(protocol, quick)
     seeds, models = seeds or spec["seeds"], task_models(protocol, task, models)
     cesn_settings = spec["cesn"]
     first = pool.starmap(stage1, [(task, s, cesn_settings) for s in range(seeds)])
@@ -349,24 +386,32 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
     return summary, runs
 
 
-def committed_path(protocol):
-    """The committed run of a protocol: the reference every new run is compared with."""
-    return os.path.join(ROOT, "results", *["paper"] * (protocol == "paper"), "summary.json")
+def committed_summary(protocol):
+    """The committed run of a protocol, the reference every new run is compared with: its
+    summary.json as git holds it (HEAD), else the file as it is before the run writes anything;
+    (label, summary or None)."""
+    rel = "/".join([COMMITTED[protocol].replace(os.sep, "/"), "summary.json"])
+    try:
+        text = subprocess.run(["git", "-C", ROOT, "show", f"HEAD:{rel}"], capture_output=True,
+                              text=True, check=True, timeout=30).stdout
+        return f"{rel} at git HEAD", json.loads(text)
+    except (OSError, subprocess.SubprocessError, ValueError):
+        try:
+            with open(os.path.join(ROOT, rel)) as f:
+                return rel, json.load(f)
+        except (OSError, ValueError):
+            return rel, None
 
 
-def against_committed(summary, protocol):
+def against_committed(summary, label, committed):
     """A table of this run's figures beside the committed run's ("same" where they agree), with
     each task's seeds and training episodes."""
-    try:
-        with open(committed_path(protocol)) as f:
-            committed = json.load(f)
-    except OSError:
-        return f"(no committed run at {committed_path(protocol)} to compare with)"
+    if committed is None:
+        return f"(no committed run at {label} to compare with)"
     held = lambda s: f"{s['heldout_success']}/{s['heldout_n']}" if "heldout_n" in s else "-"
     budget = lambda entry: ", ".join(f"{m} {entry[m]['seeds']} x {entry[m]['train_episodes']}"
                                      for m in TRAINED if m in entry)
-    rows = [f"Against the committed run ({os.path.relpath(committed_path(protocol))}); trained "
-            "models as seeds x episodes:"]
+    rows = [f"Against the committed run ({label}); trained models as seeds x episodes:"]
     for task, entry in summary.items():
         if task in committed:
             rows.append(f"- {task}: this run {budget(entry)}; committed "
@@ -383,9 +428,24 @@ def against_committed(summary, protocol):
     return "\n".join(rows)
 
 
+def whole_updates(task, settings):
+    """The episodes a trained model's run trains: PPO.learn runs whole updates of
+    rollout_steps // num_envs decisions per env (at least one), the rest rounded down."""
+    spec, ppo_kw = darc.TASKS[task], settings["ppo_kw"]
+    decisions = spec["steps"] // (settings["k"] or spec["k"])
+    n_env = settings["num_envs"]
+    default = inspect.signature(ppo_numpy.PPO).parameters["rollout_steps"].default
+    per_update = max(1, ppo_kw.get("rollout_steps", default) // n_env) * n_env
+    updates = max(1, settings["episodes"] * decisions // per_update)
+    return updates * per_update // decisions
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description="Reproduce the DARC paper's experiments.")
-    parser.add_argument("task", nargs="?", default="all", choices=("all", *darc.TASKS))
+    parser.add_argument("task", nargs="?", default="all", choices=("all", *darc.TASKS),
+                        help="reach (targets outside the demonstrations, 50 steps), obstacle "
+                        "(reaching around an obstacle, 100 steps), circle (tracking a circle, "
+                        "300 steps), or all three (default)")
     parser.add_argument("--protocol", default="ours", choices=tuple(PROTOCOLS),
                         help="paper: the paper's method as written; ours: with the project's "
                         "changes (default)")
@@ -396,8 +456,11 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, help="training seeds per model")
     parser.add_argument("--episodes", type=int, help="training episodes per run")
     parser.add_argument("--out", help="directory for summary.json, the models and the "
-                        "figures (default: a new one in runs/; the committed reference is "
-                        "results/, results/paper/ for the paper protocol)")
+                        "figures (default: a new one in runs/). The committed reference, "
+                        "results/ (results/paper/ for the paper protocol), takes only the "
+                        "protocol's full run, with --overwrite")
+    parser.add_argument("--overwrite", action="store_true", help="let a full run replace the "
+                        "committed reference given as --out")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="parallel worker processes")
     parser.add_argument("--show-settings", action="store_true", help="print every setting "
@@ -422,16 +485,29 @@ def main(argv=None):
         except ValueError as e:
             parser.error(f"--models: {e}")
     out = args.out or fresh_out(args.protocol, args.quick)
+    full = not args.quick and args.seeds is None and args.episodes is None and models is None
+    try:
+        check_out(out, args.protocol, full, args.overwrite)
+    except ValueError as e:
+        parser.error(str(e))
+    for task in tasks:    # PPO trains whole updates: say so where --episodes is not one
+        spec = run_settings(args.protocol, task, args.quick, args.episodes)
+        for m in (m for m in task_models(args.protocol, task, models) if m in TRAINED):
+            if whole_updates(task, spec[m]) != spec[m]["episodes"]:
+                print(f"note: {task} {m} trains {whole_updates(task, spec[m])} episodes, not "
+                      f"{spec[m]['episodes']}: PPO trains whole updates", flush=True)
+    label, committed = committed_summary(args.protocol)    # before this run writes anything
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
     with worker_pool(args.workers) as pool:
         print("numeric environment of the workers: "
               + json.dumps(pool.apply(numeric_environment)), flush=True)
         summary = {task: run_task(task, args.protocol, args.quick, args.seeds, args.episodes,
-                                  models, out, pool)[0]
+                                  models, out, pool, args.overwrite)[0]
                    for task in tasks}
-    print(f"{against_committed(summary, args.protocol)}\n\ntotal {time.perf_counter() - t0:.0f} s;"
-          f" wrote {os.path.relpath(os.path.join(out, 'summary.json'))}, the models and figures")
+    print(f"{against_committed(summary, label, committed)}\n\ntotal "
+          f"{time.perf_counter() - t0:.0f} s; wrote "
+          f"{os.path.relpath(os.path.join(out, 'summary.json'))}, the models and figures")
     return summary
 
 

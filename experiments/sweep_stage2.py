@@ -20,7 +20,6 @@ from experiments.protocols import PAPER_PPO, scaled_std  # noqa: E402
 import numpy as np  # noqa: E402
 
 import darc  # noqa: E402
-import ppo_numpy  # noqa: E402
 
 JOINTS = "reacher"   # what a logged row's "joints" says: Reacher-v5's (older rows: "light")
 
@@ -155,7 +154,7 @@ def job(task, name, seed):
     sets = darc.target_sets(task)
     with tempfile.TemporaryDirectory() as keep:    # the trained agent, for its saturation
         run = reproduce.run_model(task, c["model"], seed, cesn, sets, settings, save_dir=keep)
-        agent = ppo_numpy.PPO.load(os.path.join(keep, f"{task}_{c['model']}_seed{seed}.npz"))
+        model = darc.load_model(os.path.join(keep, f"{task}_{c['model']}_seed{seed}.npz"))
     s = reproduce.summarize(task, [run])[c["model"]]
     # "episodes": the budget asked for, as the log's rows have it (PPO trains whole updates).
     out = {"task": task, "config": name, "seed": seed, "joints": JOINTS,
@@ -164,7 +163,7 @@ def job(task, name, seed):
            "final_std": run["history"]["std"][-1],
            "max_approx_kl": max(run["history"]["approx_kl"]), "curve": run["curve"],
            "std_curve": run["history"]["std"][::max(1, len(run["history"]["std"]) // 10)],
-           "saturation": saturation(task, agent, cesn, sets["test"], settings)}
+           "saturation": saturation(model, sets["test"])}
     if task == "circle":   # the mean radial error, and that of the approach and after it
         e = darc.radial_errors(run["test"]["paths"])[0]
         return {**out, "test": s["tracking_error_mean"], "heldout": None,
@@ -173,15 +172,15 @@ def job(task, name, seed):
             "heldout_collision_steps": s["heldout_collision_steps"]}
 
 
-def saturation(task, agent, cesn, goals, settings):
+def saturation(model, goals):
     """The share of the mean action's components beyond 0.95 over the test episodes: at the
     box's edge the clipping absorbs the exploration noise."""
     seen = []
 
     def policy(obs):
-        seen.append(agent.act(obs))
+        seen.append(model.act(obs))
         return seen[-1]
-    darc.evaluate(policy, task, goals, cesn=cesn, k=settings["k"], env_kw=settings["env_kw"])
+    darc.evaluate(policy, model.task, goals, cesn=model.cesn, k=model.k, env_kw=model.options)
     return round(float(np.mean(np.abs(np.concatenate(seen)) > 0.95)), 4)
 
 
