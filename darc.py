@@ -726,11 +726,11 @@ def evaluate(policy, task, goals, cesn=None, k=None, env_kw=None):
     return out
 
 
-def evaluate_pd(task, goals):
+def evaluate_pd(task, goals, arms=None):
     """The PD controller (ground truth) on every goal, in evaluate()'s format. task: a name or
-    a dict (task_spec)."""
+    a dict (task_spec); arms: TaskEnv's (the simulator)."""
     spec = task_spec(task)
-    demos = r2d.collect_demonstrations(goals, spec["steps"], spec["obstacle"])
+    demos = r2d.collect_demonstrations(goals, spec["steps"], spec["obstacle"], arms=arms)
     home = r2d.forward_kinematics(np.array(r2d.HOME_Q))
     paths = np.stack([np.vstack([home, d["trajectory"][:, :2]]) for d in demos])
     goal = np.asarray(goals, float).reshape(len(goals), -1, 2)
@@ -745,7 +745,7 @@ def successes(result):
     return int(np.sum(result["final_distance"] < SUCCESS_RADIUS))
 
 
-def radial_errors(paths, task="circle"):
+def radial_errors(paths, task):
     """A tracking task's error at every step, | |p - centre| - radius | with its circle's
     centre and radius, for paths (n, steps + 1, 2) from the start: (n, steps)."""
     spec = task_spec(task)
@@ -758,7 +758,7 @@ def radial_errors(paths, task="circle"):
     return np.abs(np.linalg.norm(paths[:, 1:] - centre, axis=-1) - spec["radius"])
 
 
-def tracking_error(result, task="circle"):
+def tracking_error(result, task):
     """A tracking task's score: the mean radial error over every step of every episode (m)."""
     return float(radial_errors(result["paths"], task).mean())
 

@@ -185,6 +185,11 @@ class Obstacle:
     def __repr__(self):
         return f"Obstacle(center={self.center.tolist()}, radius={self.radius})"
 
+    def __eq__(self, other):
+        """Equal obstacles have the same centre, radius and kind (a value, as in a task)."""
+        return (isinstance(other, Obstacle) and self.center.tolist() == other.center.tolist()
+                and (self.radius, self.sensor) == (other.radius, other.sensor))
+
 
 def _check_vector(name, v, n=2):
     v = np.asarray(v, float)
@@ -621,7 +626,7 @@ def reference_trajectory(q0, waypoints, steps, speed=REF_SPEED, dt=DT):
     return np.stack([np.interp(s, arc, points[:, j]) for j in range(2)], axis=1)
 
 
-def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q):
+def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q, arms=None):
     """Run the PD controller to each target; return the paper's data set D (Section 4.3).
 
     targets: (n, 2) fixed targets, reached along a planned via-point path, or (n, steps, 2)
@@ -630,7 +635,9 @@ def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q):
     [tip_x, tip_y, u1, u2] (u the action in [-1, 1]), feedback (T, 4) = [q1, q2, qdot1, qdot2],
     plus collisions (T,) bool, reference (T, 2), the PD set-point, and q (T + 1, 2), the joint
     angles from the start to the end. Row t holds the feedback
-    the controller saw and the action it took at step t, and the fingertip that action produced."""
+    the controller saw and the action it took at step t, and the fingertip that action produced.
+    arms: a callable (n, obstacle) -> the vector arm to run on (default Reacher2DVec; any class
+    with its q, qdot, fingertip, target, reset and step, such as a MuJoCo arm)."""
     targets = np.asarray(targets, float)
     if targets.ndim == 1:
         targets = targets[None]
@@ -640,7 +647,7 @@ def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q):
         raise ValueError(f"targets must have shape (n, 2) or (n, {steps}, 2) with n >= 1, "
                          f"got {targets.shape}")
     n = len(targets)
-    env = Reacher2DVec(n, obstacle=obstacle, seed=seed)
+    env = Reacher2DVec(n, obstacle=obstacle, seed=seed) if arms is None else arms(n, obstacle)
     context = targets if moving else np.repeat(targets[:, None], steps, axis=1)   # (n, T, 2)
     env.reset(options={"target": context[:, 0], "q": q0})
     if moving:

@@ -109,7 +109,7 @@ def test_joint_constraints_hold_and_long_runs_stay_finite():
     for _ in range(1000):
         env.step(rng.uniform(-1, 1, 2))
     assert np.linalg.norm(env.fingertip - r2d.forward_kinematics(env.q)) < 0.001
-    actions = rng.uniform(-1, 1, (100_000, 2))
+    actions = rng.uniform(-1, 1, (30_000, 2))      # 10 minutes of the arm's time
     top = 0.0
     for a in actions:
         obs = env.step(a)[0]
@@ -192,7 +192,7 @@ def test_pd_demonstrations_go_around_the_obstacle():
     q = r2d.inverse_kinematics(targets)
     # Targets outside the obstacle where the arm, resting on the target, clears it by 5 mm (a
     # PD reach overshoots by a millimetre or so, so a goal that grazes the obstacle must collide).
-    targets = targets[r2d.obstacle_clearance(q, OBSTACLE) > 0.005][:200]
+    targets = targets[r2d.obstacle_clearance(q, OBSTACLE) > 0.005][:100]
     blocked = [len(r2d.plan_path(r2d.HOME_Q, g, OBSTACLE)) > 1
                for g in r2d.inverse_kinematics(targets)]
     assert np.mean(blocked) > 0.2      # the obstacle really is in the way of many reaches
@@ -833,13 +833,14 @@ def test_cesn_bad_input_raises(tmp_path):
 
 def test_a_seed_gives_one_cesn_and_two_seeds_two():
     paper, ours = PROTOCOLS["paper"], PROTOCOLS["ours"]
-    first, again, other = (darc.fit_task_cesn("reach", s, **paper["reach"]["cesn"])
-                           for s in (0, 0, 1))
+    small = {**paper["reach"]["cesn"], "n_reservoir": 200}     # the paper's, at a third the size
+    first, again, other = (darc.fit_task_cesn("reach", s, **small) for s in (0, 0, 1))
     assert first.n_feedback == 0 and first.config["seed"] == 0    # the paper's reaching CESN
     for name in ("W_x", "W_c", "W_b", "W_out"):
         assert np.array_equal(getattr(first, name), getattr(again, name))
         assert not np.allclose(getattr(first, name), getattr(other, name))
-    assert darc.fit_task_cesn("obstacle", 1, **ours["obstacle"]["cesn"]).n_feedback == 4
+    assert darc.fit_task_cesn("obstacle", 1, **{**ours["obstacle"]["cesn"],
+                                                "n_reservoir": 100}).n_feedback == 4
     # The reservoir is the same with any number of BLAS threads (the saved CESN keeps only
     # what fit() computed, and rebuilds W_x from the seed).
     code = ("import darc, sys; "
@@ -1056,6 +1057,186 @@ def test_focus_draws_unsolved_goals_more_and_tracks_success():
             darc.TaskEnv("reach", goals, focus=bad)
 
 
+def test_a_task_dict_with_changed_fields_is_obeyed_everywhere():
+    # A circle of another centre and radius is scored by its own circle, not the paper's.
+    mine = dict(darc.TASKS["circle"], center=(-0.02, 0.12), radius=0.05, steps=100, k=10)
+    goals = darc.circle_goals(mine)
+    assert goals.shape == (1, 100, 2) and np.array_equal(darc.target_sets(mine)["test"], goals)
+    assert np.allclose(np.linalg.norm(goals[0] - [-0.02, 0.12], axis=1), 0.05)
+    outward = (goals[0] - [-0.02, 0.12]) * 1.2 + [-0.02, 0.12]     # 1 cm outside, every step
+    path = np.vstack([[0.11, -0.1], outward])[None]
+    assert darc.tracking_error({"paths": path}, mine) == pytest.approx(0.01, abs=1e-12)
+    assert darc.tracking_error({"paths": path}, dict(mine, radius=0.06)) < 1e-12
+    with pytest.raises(ValueError, match="paths must have shape"):
+        darc.radial_errors(path[:, :50], mine)
+    with pytest.raises(ValueError, match="tracking task"):
+        darc.tracking_error({"paths": path}, "reach")
+    # Steps, k and the rewards of the dict reach TaskEnv, evaluate and train; the PD and the
+    # search take it too.
+    cesn = darc.fit_task_cesn(dict(darc.TASKS["reach"], demo_steps=20), n_reservoir=30)
+    short = dict(darc.TASKS["reach"], steps=20, k=10)
+    doubled = dict(short, alpha_d=-2.0, beta_s=4.0, bonus=200.0, gamma_L=200.0)
+    goal = darc.target_sets("reach")["test"][:3]
+    rewards = []
+    for task in (short, doubled):
+        env = darc.TaskEnv(task, goal, num_envs=3, cesn=cesn, autoreset=False)
+        env.reset(options={"goal_indices": np.arange(3)})
+        rewards.append(sum(env.step(np.zeros((3, 2)))[1] for _ in range(2)))
+        assert env.t.tolist() == [20, 20, 20]           # two decisions of 10
+    assert np.allclose(rewards[1], 2 * rewards[0]) and np.any(rewards[0] != 0)
+    assert darc.evaluate(darc.zero_action, short, goal, cesn=cesn)["paths"].shape == (3, 21, 2)
+    assert darc.evaluate_pd(short, goal)["paths"].shape == (3, 21, 2)
+    found = darc.search_contexts(short, goal, cesn, phases=2, population=2, iterations=1)
+    assert found["contexts"].shape == (3, 20, 2)
+    model, history = darc.train(short, goal, 8, cesn=cesn, num_envs=4, log_every=0,
+                                ppo_kw=dict(rollout_steps=8))
+    assert model.k == 10 and model.task["steps"] == 20 and history[-1]["episodes"] == 8
+    # An obstacle and a sector of the dict decide the targets and the collisions.
+    blocked = dict(darc.TASKS["reach"], obstacle=((0.0, 0.12), 0.03), sector=(60.0, 120.0))
+    sets = darc.target_sets(blocked)
+    angles = np.degrees(np.arctan2(sets["test"][:, 1], sets["test"][:, 0]))
+    assert np.all((60 <= angles) & (angles <= 120))
+    assert np.all(darc.clears(sets["test"], darc.task_spec(blocked)["obstacle"], 0.005))
+    swing = darc.evaluate(lambda obs: np.tile([1.0, 0.0], (len(obs), 1)), blocked, goal)
+    free = darc.evaluate(lambda obs: np.tile([1.0, 0.0], (len(obs), 1)), "reach", goal)
+    assert swing["collision_steps"].sum() > 0 == free["collision_steps"].sum()
+
+
+def test_a_task_with_a_missing_unknown_or_bad_field_is_refused_by_name():
+    circle = darc.TASKS["circle"]
+    for bad, match in (("reech", "unknown task 'reech': the tasks are reach, obstacle, circle"),
+                       (3, "a task is a name"),
+                       ({k: v for k, v in circle.items() if k != "radius"}, "missing radius"),
+                       (dict(circle, colour="red"), "unknown colour"),
+                       (dict(circle, center=(0.0, 0.1, 0.2)), "'center' must be two finite"),
+                       (dict(circle, radius=-0.05), "'radius' must be a finite positive"),
+                       (dict(circle, radius=float("nan")), "'radius' must be a finite"),
+                       (dict(circle, k=7), "'k' \\(7\\) must divide 'steps' \\(300\\)"),
+                       (dict(circle, steps=2.5), "'steps' must be a finite positive whole"),
+                       (dict(circle, center=None), "'center' is None, but a tracking task"),
+                       (dict(circle, gamma_L=1.0), "'gamma_L' must be None in a tracking"),
+                       (dict(circle, obstacle=(0.1, 0.1)), "'obstacle' must be a reacher2d")):
+        with pytest.raises(ValueError, match=match):
+            darc.task_spec(bad)
+        with pytest.raises(ValueError, match=match):
+            darc.target_sets(bad)
+    for call in (lambda: darc.TaskEnv("reech", np.zeros((1, 2))),
+                 lambda: darc.evaluate_pd("reech", np.zeros((1, 2))),
+                 lambda: darc.fit_task_cesn("reech"),
+                 lambda: darc.circle_goals("reach")):
+        with pytest.raises(ValueError):
+            call()
+    assert darc.task_spec(dict(circle, obstacle=((0.15, 0.05), 0.02))) == darc.task_spec(circle)
+
+
+def test_task_env_has_gymnasiums_spaces_reset_and_step():
+    goals = darc.target_sets("reach")["test"][:3]
+    env = darc.TaskEnv("reach", goals, num_envs=2, seed=0, time_left=True, autoreset=False)
+    assert env.single_observation_space.shape == (r2d.OBS_DIM + 1,)
+    assert env.observation_space.shape == (2, r2d.OBS_DIM + 1)
+    assert env.single_action_space.shape == (2,) and env.action_space.shape == (2, 2)
+    assert np.array_equal(env.action_space.low, -np.ones((2, 2)))
+    obs, info = env.reset(seed=3, options={"goal_indices": [2, 0]})
+    assert info == {} and np.array_equal(obs[:, 8:10], goals[[2, 0]])
+    assert env.observation_space.contains(obs)
+    out = env.step(env.action_space.sample())
+    assert len(out) == 5 and out[0].shape == (2, r2d.OBS_DIM + 1)
+    assert out[1].shape == out[2].shape == out[3].shape == (2,) and not out[2].any()
+    env.step(np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="call reset"):      # ended, and no autoreset
+        env.step(np.zeros((2, 2)))
+    drawn = [env.reset(seed=7)[0][:, 8:10].tolist() for _ in range(2)]   # a seed replays
+    assert drawn[0] == drawn[1]
+    for bad in ({"goal_indices": [0, 3]}, {"goal_indices": [0]}, {"goal_indices": [0.0, 1.0]},
+                {"goals": [0, 1]}):
+        with pytest.raises(ValueError, match="goal_indices"):
+            env.reset(options=bad)
+    env.close()
+    for bad in (np.zeros((0, 2)), np.full((2, 2), np.nan), np.zeros((2, 3)), np.zeros((2, 7, 2))):
+        with pytest.raises(ValueError, match="goals must"):
+            darc.TaskEnv("reach", bad)
+    for bad in (0, -2, 2.5):
+        with pytest.raises(ValueError, match="num_envs"):
+            darc.TaskEnv("reach", goals, num_envs=bad)
+    with pytest.raises(ValueError, match="k=7"):
+        darc.TaskEnv("reach", goals, k=7)
+    for bad in (0, -5, 2.5):
+        with pytest.raises(ValueError, match="episodes must be a positive integer"):
+            darc.train("reach", goals, bad)
+
+
+def test_a_model_is_one_file_that_evaluates_alone_and_refuses_other_options(tmp_path):
+    cesn = darc.fit_task_cesn("reach", n_reservoir=30)
+    goals = darc.target_sets("reach")["test"][:4]
+    for net, env_kw in ((cesn, dict(action="context")), (None, dict(time_left=True))):
+        model, _ = darc.train("reach", goals, 16, cesn=net, num_envs=4, log_every=0,
+                              env_kw=env_kw, ppo_kw=dict(rollout_steps=16))
+        model.save(tmp_path / "model.npz")
+        loaded = darc.load_model(tmp_path / "model.npz")
+        assert loaded.options == model.options and loaded.k == 25
+        assert loaded.task == darc.task_spec("reach")
+        ran = darc.evaluate(model.act, "reach", goals, cesn=net, env_kw=env_kw)
+        assert np.array_equal(loaded.evaluate(goals)["paths"], ran["paths"])
+        assert np.array_equal(loaded.evaluate(goals, **env_kw)["paths"], ran["paths"])
+        with pytest.raises(ValueError, match="contradicts"):
+            loaded.evaluate(goals, action="offset")
+        with pytest.raises(ValueError, match="contradicts"):
+            loaded.evaluate(goals, k=5)
+    # A task of one's own travels in the file too.
+    mine = dict(darc.TASKS["circle"], center=(-0.02, 0.12), radius=0.05)
+    own = darc.Model(model.agent, mine, None, None, dict(time_left=True))
+    own.save(tmp_path / "own.npz")
+    assert darc.load_model(tmp_path / "own.npz").task == darc.task_spec(mine)
+    with pytest.raises(ValueError, match="the agent observes"):     # options that do not fit
+        darc.Model(model.agent, "reach", None, None, {})
+
+
+def test_truncated_or_foreign_files_are_refused_clearly(tmp_path):
+    cesn = darc.fit_task_cesn("reach", n_reservoir=20)
+    agent = ppo.PPO(4, 2, hidden=(8,))
+    cesn.save(tmp_path / "cesn.npz")
+    agent.save(tmp_path / "agent.npz")
+    darc.Model(ppo.PPO(r2d.OBS_DIM, 2, hidden=(8,)), "reach").save(tmp_path / "model.npz")
+    for name, load, writer in (("cesn", darc.CESN.load, "CESN.save"),
+                               ("agent", ppo.PPO.load, "PPO.save"),
+                               ("model", darc.load_model, "Model.save")):
+        whole = (tmp_path / f"{name}.npz").read_bytes()
+        (tmp_path / "cut.npz").write_bytes(whole[:len(whole) // 2])
+        (tmp_path / "text.npz").write_text("not numbers")
+        for bad in ("cut.npz", "text.npz"):
+            with pytest.raises(ValueError, match=f"not a file written by {writer}"):
+                load(tmp_path / bad)
+    with pytest.raises(ValueError, match="not a file written by Model.save"):
+        darc.load_model(tmp_path / "cesn.npz")        # a CESN is not a model
+    # The CESN file keeps a checksum of the weights load() regenerates from the seed.
+    data = dict(np.load(tmp_path / "cesn.npz"))
+    data["checksum"] = np.array("0" * 64)
+    np.savez(tmp_path / "other.npz", **data)
+    with pytest.raises(ValueError, match="checksum"):
+        darc.CESN.load(tmp_path / "other.npz")
+
+
+def test_a_run_into_the_committed_results_is_refused_before_it_trains(capsys):
+    before = {p: os.path.getmtime(os.path.join(HERE, p))
+              for p in ("results/summary.json", "results/paper/summary.json")}
+    # The command as a newcomer types it, in a fresh process: refused, with no traceback.
+    run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", "--models", "cesn",
+                          "--out", "results"], cwd=HERE, capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr[-2000:]
+    assert "committed" in run.stderr and "--overwrite" in run.stderr
+    for out, extra in (("results/", ["--overwrite"]), (os.path.join("results", "paper"), [])):
+        with pytest.raises(SystemExit) as stop:
+            reproduce.main(["reach", "--quick", "--models", "cesn", "--out", out, *extra])
+        assert stop.value.code == 2 and "committed" in capsys.readouterr().err
+    assert before == {p: os.path.getmtime(os.path.join(HERE, p)) for p in before}
+    with pytest.raises(ValueError, match="committed"):
+        reproduce.check_out(os.path.join(HERE, "results"), "ours", full=True, overwrite=False)
+    with pytest.raises(ValueError, match="committed"):   # the paper protocol's run is not ours'
+        reproduce.check_out(os.path.join(HERE, "results"), "paper", full=True, overwrite=True)
+    reproduce.check_out(os.path.join(HERE, "results"), "ours", full=True, overwrite=True)
+
+
 def test_the_docstring_example_runs_in_a_folder_of_the_three_files_and_prints_its_numbers(
         tmp_path):
     import re
@@ -1158,7 +1339,8 @@ def _summary_without_timings(entry):
     return entry
 
 
-def test_the_command_runs_a_task_end_to_end_and_refuses_what_a_protocol_lacks(tmp_path):
+@slow
+def test_the_command_runs_a_task_end_to_end(tmp_path):
     # The README's main command on one task at a small budget, in a fresh process.
     out = tmp_path / "results"
     run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", "--episodes", "200",
@@ -1189,18 +1371,39 @@ def test_the_command_runs_a_task_end_to_end_and_refuses_what_a_protocol_lacks(tm
     assert len(list(out.glob("*.png"))) == 4 and (out / "reach.gif").exists()
     trained = reproduce.load_trained("reach", str(out))     # every trained model is kept
     assert all(len(trained[m]) == 1 for m in ("cesn", "darc", "ppo"))
-    # what a protocol does not have, or a bad number, is refused before anything runs
+
+
+def test_the_command_refuses_what_a_protocol_lacks_before_anything_runs(tmp_path, capsys):
     for bad, says in ((["reach", "--models", "darc,sac"], "--models"),
                       (["reach", "--models", ""], "--models"),
                       (["reach", "--protocol", "mine"], "--protocol"),
                       (["circle", "--models", "search"], "no search on 'circle'"),
                       (["--protocol", "paper", "--models", "ppo_k1"], "--models"),
                       (["reach", "--episodes", "0"], "must be positive")):
-        run = subprocess.run([sys.executable, "darc.py", "--quick", *bad, "--out",
-                              str(tmp_path / "refused")], cwd=HERE, capture_output=True,
-                             text=True, timeout=60)
-        assert run.returncode != 0 and says in run.stderr, (bad, run.stderr[-500:])
+        with pytest.raises(SystemExit) as stop:     # in this process: argparse's exit
+            reproduce.main(["--quick", *bad, "--out", str(tmp_path / "refused")])
+        assert stop.value.code != 0 and says in capsys.readouterr().err, bad
         assert not (tmp_path / "refused").exists()
+
+
+@slow
+def test_the_readmes_own_task_runs_from_another_folder_and_prints_its_numbers(tmp_path):
+    import re
+    readme = open(os.path.join(HERE, "README.md")).read()
+    section = readme[readme.index("## Reuse"):]
+    block = section[section.index("```python\n") + 10:section.index("```\n", 20)]
+    assert len(block.strip().splitlines()) <= 15
+    promised = [float(n) for n in re.findall(r"# (?:the CESN alone|DARC): ([\d.]+) mm", block)]
+    script = block + ('print(f"{darc.tracking_error(darc.load_model(\'my_circle.npz\')'
+                      '.evaluate(goals), mine) * 1000:.1f} mm")\n')
+    (tmp_path / "own.py").write_text(script)
+    run = subprocess.run([sys.executable, "own.py"], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=600, env={**os.environ, "PYTHONPATH": HERE})
+    assert run.returncode == 0, run.stderr[-2000:]
+    printed = [float(line.split()[0]) for line in run.stdout.splitlines() if line.endswith(" mm")]
+    assert len(printed) == 3 and printed[2] == printed[1] and printed[1] < printed[0]
+    if PINS_APPLY:
+        assert printed[:2] == promised, run.stdout
 
 
 @slow

@@ -29,7 +29,7 @@ def approach_search(cesn, goal, seed=0):
     best plan's (mean, first 30, after) radial errors."""
     found = darc.search_contexts("circle", goal, cesn, phases=3, hold=2, population=32,
                                  iterations=12, seed=seed, init_std=0.7)
-    e = darc.radial_errors(found["paths"])[0]
+    e = darc.radial_errors(found["paths"], "circle")[0]
     return e.mean(), e[:30].mean(), e[30:].mean()
 
 
@@ -46,7 +46,7 @@ if __name__ == "__main__":
         cesn = darc.fit_task_cesn("circle", 0, **CESN)
         alone = darc.evaluate(darc.zero_action, "obstacle", sets["test"], cesn=cesn)
         e = darc.radial_errors(darc.evaluate(darc.zero_action, "circle", goal,
-                                             cesn=cesn)["paths"])[0]
+                                             cesn=cesn)["paths"], "circle")[0]
         mm = lambda v: f"{v * 1000:.1f}"
         print(f"| {speed} | {pd_cells[0]} | {pd_cells[1]} | "
               f"{np.sum(alone['final_distance'] < 0.01)}/64 | {mm(e.mean())}, {mm(e[:30].mean())},"

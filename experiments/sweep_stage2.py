@@ -165,7 +165,7 @@ def job(task, name, seed):
            "std_curve": run["history"]["std"][::max(1, len(run["history"]["std"]) // 10)],
            "saturation": saturation(model, sets["test"])}
     if task == "circle":   # the mean radial error, and that of the approach and after it
-        e = darc.radial_errors(run["test"]["paths"])[0]
+        e = darc.radial_errors(run["test"]["paths"], task)[0]
         return {**out, "test": s["tracking_error_mean"], "heldout": None,
                 "first30": float(e[:30].mean()), "after30": float(e[30:].mean())}
     return {**out, "test": s["success"], "heldout": s["heldout_success"],
