@@ -43,6 +43,11 @@ import numpy as np
 import ppo_numpy
 import reacher2d as r2d
 
+# One seed, independent random streams (ppo_numpy.random_stream): PPO draws from streams 0 (its
+# initial weights) and 1 (its samples), the CESN's reservoir from 2, its augmentation noise
+# from 3 and TaskEnv's goals from 4, so that no two of them read the same numbers.
+RESERVOIR, AUGMENTATION, GOALS = 2, 3, 4
+
 
 # ---------------------------------------------------------------------------------------
 # Stage 1: the Context-based Echo State Network (paper Section 3.1)
@@ -72,7 +77,7 @@ class CESN:
             raise ValueError(f"leak must be in (0, 1], got {leak}")
         if n_reservoir < 1 or n_context < 0 or n_feedback < 0 or n_output < 1:
             raise ValueError("need n_reservoir >= 1, n_output >= 1 and non-negative input sizes")
-        rng = np.random.default_rng(seed)
+        rng = ppo_numpy.random_stream(seed, RESERVOIR)
         W = rng.uniform(-1, 1, (n_reservoir, n_reservoir))
         # The eigenvalue solver's last digits depend on the BLAS's thread count: rounded, the
         # radius (and so W_x) is the same for a seed whatever the machine runs with.
@@ -165,7 +170,7 @@ class CESN:
         if self.n_feedback:
             self.f_center, self.f_half = center_half(F)
         if augment is not None:
-            rng = np.random.default_rng(seed)
+            rng = ppo_numpy.random_stream(seed, AUGMENTATION)
             noisy = F[None] + rng.uniform(-1, 1, (copies,) + F.shape) * noise * (2 * self.f_half)
             Yc = np.repeat(Y[None], copies, axis=0)
             if augment == "relabel":
@@ -503,8 +508,9 @@ def fit_task_cesn(task, seed=0, feedback=True, augment="relabel", **settings):
     """Stage 1: PD demonstrations of the task's training targets (training_targets, with the
     task's obstacle, demo_steps long) -> a CESN with context (the target) and, with feedback,
     (q, qdot), fitted with `augment` (CESN.fit); settings are CESN's (its defaults otherwise).
-    seed sets the reservoir and the augmentation noise. task: a name or a dict (task_spec);
-    circle tracking's fields make it reuse the obstacle task's demonstrations."""
+    seed sets the reservoir and the augmentation noise (separate streams of it). task: a name
+    or a dict (task_spec); circle tracking's fields make it reuse the obstacle task's
+    demonstrations."""
     spec = task_spec(task)
     demos = r2d.collect_demonstrations(training_targets(spec["obstacle"])[0], spec["demo_steps"],
                                        spec["obstacle"])
@@ -575,7 +581,7 @@ class TaskEnv:
         # The env holds its own reservoir state (a shallow copy shares the CESN's weights), so
         # that evaluating during training does not disturb the training episodes.
         self.goals, self.cesn, self.num_envs = goals, copy.copy(cesn), int(num_envs)
-        self.rng = np.random.default_rng(seed)
+        self.rng = ppo_numpy.random_stream(seed, GOALS)
         self.arms = (arms or r2d.Reacher2DVec)(self.num_envs, obstacle=self.task["obstacle"])
         n, inf = self.num_envs, np.inf
         self.single_observation_space = r2d.Box(np.full(self.obs_dim, -inf),
@@ -624,7 +630,7 @@ class TaskEnv:
         if options:
             raise ValueError(f"reset takes only options['goal_indices'], got {sorted(options)}")
         if seed is not None:
-            self.rng = np.random.default_rng(seed)
+            self.rng = ppo_numpy.random_stream(seed, GOALS)
         if self.cesn is not None:
             self.cesn.reset(self.num_envs)
         if goal_indices is None:

@@ -29,6 +29,14 @@ import numpy as np
 LOG_2PI = np.log(2 * np.pi)
 
 
+def random_stream(seed, k):
+    """Stream k of a seed: a generator of SeedSequence(seed).spawn(k + 1)[k], independent of
+    every other stream of the seed and of default_rng(seed) itself. PPO draws its initial
+    weights from stream 0 and its samples (actions, minibatch orders) from stream 1, so that
+    one changes without moving the other; darc.py takes streams 2 to 4."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(k,)))
+
+
 def clip(a, low, high):
     """np.clip(a, low, high), bit for bit, at a third of its call overhead (it runs every step)."""
     return np.minimum(np.maximum(a, low), high)
@@ -92,16 +100,23 @@ class MLP:
 # Adam with global-norm gradient clipping
 # ---------------------------------------------------------------------------------------
 def clip_grad_norm(grads, max_norm):
-    """Scale the arrays in grads in place so that their joint L2 norm is at most max_norm."""
+    """Scale the arrays in grads in place so that their joint L2 norm is at most max_norm, as
+    torch.nn.utils.clip_grad_norm_ does (its 1e-6 included)."""
     norm = np.sqrt(sum(float(np.dot(g.ravel(), g.ravel())) for g in grads))
-    if norm > max_norm:
+    scale = max_norm / (norm + 1e-6)
+    if scale < 1.0:
         for g in grads:
-            g *= max_norm / (norm + 1e-12)
+            g *= scale
     return norm
 
 
 class Adam:
-    """Adam (Kingma and Ba, 2015) over a list of parameter arrays, updated in place."""
+    """Adam (Kingma and Ba, 2015) over a list of parameter arrays, updated in place, as
+    torch.optim.Adam computes it: eps is added to the bias-corrected sqrt(v_hat),
+        m <- b1 m + (1 - b1) g,   v <- b2 v + (1 - b2) g^2,
+        p <- p - lr m_hat / (sqrt(v_hat) + eps),   m_hat = m / (1 - b1^t), v_hat = v / (1 - b2^t).
+    (Kingma and Ba's efficient form puts eps on the uncorrected sqrt(v), an eps 1/sqrt(1 - b2^t)
+    times larger: 32 times at the first step.)"""
 
     def __init__(self, params, lr, betas=(0.9, 0.999), eps=1e-5):
         self.params, self.lr, self.betas, self.eps = params, lr, betas, eps
@@ -112,13 +127,13 @@ class Adam:
     def step(self, grads):
         self.t += 1
         b1, b2 = self.betas
-        scale = self.lr * np.sqrt(1 - b2 ** self.t) / (1 - b1 ** self.t)
+        step, root = self.lr / (1 - b1 ** self.t), np.sqrt(1 - b2 ** self.t)
         for p, g, m, v in zip(self.params, grads, self.m, self.v):
             m *= b1
             m += (1 - b1) * g
             v *= b2
             v += (1 - b2) * g * g
-            p -= scale * m / (np.sqrt(v) + self.eps)
+            p -= step * m / (np.sqrt(v) / root + self.eps)
 
 
 # ---------------------------------------------------------------------------------------
@@ -218,13 +233,17 @@ class PPO:
       vf_coef         value loss coefficient                                [0.5, 1]
       lr_actor        Adam learning rate of the actor (and log std)         [1e-5, 1e-3]
       lr_critic       Adam learning rate of the critic                      [1e-5, 1e-3]
+                      (CleanRL steps one Adam at one rate over both networks; with equal
+                      rates the two Adams here are the same, as Adam is per parameter)
       anneal_lr       decay both learning rates linearly to zero
-      max_grad_norm   global gradient-norm clip, per network (None: none)   [0.5, 5]
+      max_grad_norm   clip of the gradient's norm over both networks together [0.5, 5]
+                      (and the log std; None: no clip)
       adam_eps        Adam's epsilon (CleanRL 1e-5, PyTorch's default 1e-8)
       init_log_std    initial log standard deviation of the policy          [-3, 0]
                       (below -1 when the action corrects a good default, as DARC's does)
       normalize_obs   standardise observations with running statistics (clipped at +-10)
-      scale_rewards   divide rewards by the std of a running discounted return
+      scale_rewards   divide rewards by the std of a running discounted return, then clip
+                      them at +-10 (CleanRL's NormalizeReward and TransformReward)
       dtype           the networks' float type: "float32" runs an update about 2.7x faster
                       on a CPU (as PyTorch does by default), "float64" checks gradients exactly
     Spinning Up's reading (with returns="rewards_to_go"):
@@ -276,10 +295,10 @@ class PPO:
         if std_decay is not None and (fixed_std is None or len(std_decay) != 3
                                       or not std_decay[1] > 0):
             raise ValueError("std_decay is (step, every, floor) for a fixed_std")
-        self.rng = np.random.default_rng(seed)
+        init, self.rng = random_stream(seed, 0), random_stream(seed, 1)   # weights, samples
         sizes = (obs_dim, *hidden)
-        self.actor = MLP((*sizes, act_dim), 0.01, self.rng, dtype)
-        self.critic = MLP((*sizes, 1), 1.0, self.rng, dtype)
+        self.actor = MLP((*sizes, act_dim), 0.01, init, dtype)
+        self.critic = MLP((*sizes, 1), 1.0, init, dtype)
         self.log_std = np.full(act_dim, float(init_log_std if fixed_std is None
                                               else np.log(fixed_std)))
         self.log_std_grad = np.zeros(act_dim)
@@ -361,10 +380,12 @@ class PPO:
         self.actor.backward(a_cache, dmean)
         self.log_std_grad[:] = dlogp @ (z ** 2 - 1) - self.ent_coef   # dlogp/dlog_std = z^2 - 1
         self.critic.backward(c_cache, (self.vf_coef * v_err / n)[:, None])
-        # KL(old || new) estimated as Spinning Up does, mean(log pi_old - log pi), from the
-        # log-probabilities: the ratio itself underflows in float32 once the policy moved far.
+        # KL(old || new) from the log-probabilities in float64 (the ratio itself underflows in
+        # float32 once the policy moved far): the log's, CleanRL's non-negative estimator
+        # mean((rho - 1) - log rho), and target_kl's, Spinning Up's mean(log pi_old - log pi).
         stats = {"pg_loss": pg_loss, "v_loss": v_loss, "entropy": entropy,
-                 "approx_kl": -float(np.mean(log_ratio)),
+                 "approx_kl": float(np.mean(np.expm1(log_ratio) - log_ratio)),
+                 "sample_kl": -float(np.mean(log_ratio)),
                  "clip_frac": float(np.mean(np.abs(ratio - 1) > self.clip))}
         return loss, stats
 
@@ -392,14 +413,15 @@ class PPO:
                     raise FloatingPointError(f"PPO loss became {loss} after {self.total_steps} "
                                              "steps; training stopped")
                 stopped = stopped or (self.target_kl is not None
-                                      and s["approx_kl"] > 1.5 * self.target_kl)
+                                      and s["sample_kl"] > 1.5 * self.target_kl)
+                # CleanRL clips the norm of every gradient together; once the policy's steps
+                # stopped (Spinning Up's target_kl, which clips none), the critic's alone.
+                stepped = [self.critic.grad] + actor_grads * (not stopped)
+                if self.max_grad_norm is not None:
+                    clip_grad_norm(stepped, self.max_grad_norm)
                 if not stopped:
-                    if self.max_grad_norm is not None:
-                        clip_grad_norm(actor_grads, self.max_grad_norm)
                     self.actor_opt.step(actor_grads)
                     policy_steps += 1
-                if self.max_grad_norm is not None:
-                    clip_grad_norm([self.critic.grad], self.max_grad_norm)
                 self.critic_opt.step([self.critic.grad])
                 stats.append(s)
         if not all(np.all(np.isfinite(p)) for p in (self.actor.params, self.critic.params,
@@ -455,7 +477,7 @@ class PPO:
                 if self.scale_rewards:
                     ep_disc_return = ep_disc_return * self.gamma + rew
                     self.ret_rms.update(ep_disc_return)
-                    rew = rew / np.sqrt(self.ret_rms.var + 1e-8)
+                    rew = clip(rew / np.sqrt(self.ret_rms.var + 1e-8), -10.0, 10.0)
                 end = term | trunc
                 if end.any():   # the value after an episode's last step: 0, or V(final obs)
                     final = self.normalize(info["final_obs"][end])
@@ -475,12 +497,15 @@ class PPO:
             next_val = np.where(buf["end"] > 0, buf["end_val"], next_val)
             self.total_steps += T * n_env
             episodes += len(finished)
+            # An env whose share of the rollout ends inside an episode: GAE's targets bootstrap
+            # it from V(obs), PPO-PyTorch's Monte Carlo returns do not (a cut without bootstrap).
+            cut = int(np.sum(buf["end"][-1] == 0)) * (self.returns == "normalized_mc")
             adv, ret = self.targets(buf["rew"], val, next_val, buf["end"])
             flat = lambda a: a.reshape(T * n_env, *a.shape[2:])
             stats = self.update(flat(buf["obs"]), flat(buf["act"]), flat(logp),
                                 flat(adv), flat(ret))
             v, r = val.ravel(), ret.ravel()
-            entry = {"steps": self.total_steps, "episodes": episodes,
+            entry = {"steps": self.total_steps, "episodes": episodes, "unbootstrapped_cuts": cut,
                      "mean_return": float(np.mean(finished)) if finished else float("nan"),
                      "explained_var": float(1 - np.var(r - v) / (np.var(r) + 1e-12)),
                      "sps": T * n_env / (time.perf_counter() - t0),

@@ -489,7 +489,7 @@ def test_kl_stop_ends_the_policy_steps_of_an_update_that_moves_too_far():
     data, kls = _rollout(agent), []
     for _ in range(out_stopped["policy_steps"] + 1):
         a = (data[3] - data[3].mean()) / (data[3].std() + 1e-8)
-        kls.append(agent.loss_and_grad(data[0], data[1], data[2], a, data[4])[1]["approx_kl"])
+        kls.append(agent.loss_and_grad(data[0], data[1], data[2], a, data[4])[1]["sample_kl"])
         agent.actor_opt.step([agent.actor.grad, agent.log_std_grad])
         agent.critic_opt.step([agent.critic.grad])
     assert max(kls[:-1]) <= 0.015 < kls[-1]
@@ -500,7 +500,14 @@ def test_approx_kl_stays_finite_when_the_ratio_underflows_in_float32():
     obs, act, logp, adv, ret = _rollout(agent, n=64)
     far = (logp + 200.0).astype(np.float32)     # exp(logp - far) = exp(-200) is 0 in float32
     _, stats = agent.loss_and_grad(obs, act, far, adv, ret)
-    assert np.isclose(stats["approx_kl"], 200.0, rtol=1e-4)
+    # The log's (rho - 1) - log rho = e^-200 - 1 + 200; target_kl's -log rho = 200.
+    assert np.isclose(stats["approx_kl"], 199.0, rtol=1e-4)
+    assert np.isclose(stats["sample_kl"], 200.0, rtol=1e-4)
+    near = logp + np.random.default_rng(0).normal(0, 0.3, len(logp))    # ratios both sides of 1
+    _, stats = agent.loss_and_grad(obs, act, near.astype(np.float32), adv, ret)
+    log_rho = (logp - near.astype(np.float32)).astype(np.float64)
+    assert stats["approx_kl"] > 0 and np.isclose(stats["approx_kl"],
+                                                 np.mean(np.exp(log_rho) - 1 - log_rho), rtol=1e-4)
 
 
 def test_annealing_switched_off_keeps_the_learning_rates():
@@ -591,10 +598,10 @@ def test_rewards_to_go_and_normalised_monte_carlo_returns_by_hand():
 # paths): updates, the sums of the actor's, the critic's and the log std's parameters, and the
 # sum of the mean returns.
 OURS_TRAINING = {
-    "short": [3, 4.477822848123414, -12.725125171105976, -3.054346918406411, -25.8979110192972],
-    "long": [4, 6.5884726781388245, -9.641045431860933, -4.003743900531655, -59.782514773698395],
-    "track": [3, 6.800118094077924, -8.51585459536864, -6.003864272835592, -26.088714292330888],
-    "k1": [3, 6.793051291006538, -8.535518338075903, -0.9809301676983178, 0]}
+    "short": [3, 4.233821690470282, -21.397865399084303, -3.136563151770254, -19.938348133198204],
+    "long": [4, 5.505847277030383, -17.519981615158134, -4.014936763219808, -86.85325259845447],
+    "track": [3, 5.591342291177375, -18.022419405766225, -6.007699246438046, -19.1252986274553],
+    "k1": [3, 5.695625714737192, -17.76857624290104, -1.0049019902540859, 0]}
 OURS_SCRIPT = """
 import json, darc
 from experiments.protocols import PROTOCOLS
@@ -1051,7 +1058,7 @@ def test_focus_draws_unsolved_goals_more_and_tracks_success():
     # each goal ended two episodes at once: two steps of the average toward 0 from 1
     assert np.allclose(env.success_rate, 0.8 ** 2)
     assert np.array_equal(darc.TaskEnv("reach", goals, seed=5)._draw(50),
-                          np.random.default_rng(5).integers(4, size=50))   # focus 0: uniform
+                          ppo.random_stream(5, darc.GOALS).integers(4, size=50))   # focus 0: uniform
     for bad in (-0.1, 1.0):
         with pytest.raises(ValueError, match="focus"):
             darc.TaskEnv("reach", goals, focus=bad)

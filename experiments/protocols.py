@@ -40,6 +40,12 @@ PAPER_PPO = dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size
 # differ from a = 0 by less than the noise, and the circle has no search, so every run, DARC's
 # and the torque baseline's, explores from 0.1, as the paper uses one PPO.
 PAPER_STD = 0.1
+# PPO-PyTorch's Monte Carlo returns do not bootstrap where a rollout cuts an episode, and it
+# collects whole episodes (its update period is a multiple of the episode). So each env's
+# share of the paper's 2,000 transitions holds whole episodes: 50 envs x 40 decisions where
+# that does (reaching: 20 episodes of 2, obstacle: 2 of 20), else the whole number of episodes
+# nearest to 2,000, one per env (circle: 33 envs x 60 decisions = 1,980, as one batch).
+CIRCLE_ROLLOUT = dict(rollout_steps=33 * 60, minibatch_size=33 * 60)
 
 
 def scaled_std(s0, decisions):
@@ -90,9 +96,10 @@ PROTOCOLS = {
             seeds=3, search=None,
             cesn=dict(feedback=True, augment="paper", n_reservoir=300, spectral_radius=0.5,
                       leak=0.3, context_scale=0.3, feedback_scale=0.3, bias_scale=0.2, ridge=1.0),
-            darc=dict(episodes=30_000, num_envs=50, env_kw=dict(action="context"),
-                      ppo_kw=paper_ppo(30_000 * 60)),
-            ppo=dict(episodes=30_000, num_envs=50, env_kw={}, ppo_kw=paper_ppo(30_000 * 60))),
+            darc=dict(episodes=30_000, num_envs=33, env_kw=dict(action="context"),
+                      ppo_kw={**paper_ppo(30_000 * 60), **CIRCLE_ROLLOUT}),
+            ppo=dict(episodes=30_000, num_envs=33, env_kw={},
+                     ppo_kw={**paper_ppo(30_000 * 60), **CIRCLE_ROLLOUT})),
     },
     "ours": {
         "reach": dict(
@@ -103,10 +110,12 @@ PROTOCOLS = {
                 action="increment", delta=1.0, time_left=True, focus=0.9), ppo_kw=dict(
                 rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3,
                 lr_critic=1e-3, init_log_std=-1.5)),
-            ppo=dict(episodes=20_000, num_envs=64, env_kw=dict(focus=0.75), ppo_kw=dict(
+            ppo=dict(episodes=20_000, num_envs=64, env_kw=dict(time_left=True, focus=0.75),
+                     ppo_kw=dict(
                 rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3,
                 lr_critic=1e-3, init_log_std=-4.0)),
-            ppo_k1=dict(episodes=20_000, num_envs=64, k=1, ppo_kw=dict(init_log_std=-0.5))),
+            ppo_k1=dict(episodes=20_000, num_envs=64, k=1, env_kw=dict(time_left=True),
+                        ppo_kw=dict(init_log_std=-0.5))),
         # A weaker ridge extrapolates further around the obstacle (the circle, which reuses
         # these demonstrations, keeps ridge 1).
         "obstacle": dict(
@@ -115,9 +124,10 @@ PROTOCOLS = {
                       leak=1.0, context_scale=0.3, feedback_scale=0.3, bias_scale=0.2, ridge=0.1),
             darc=dict(episodes=15_000, num_envs=64, ppo_kw=dict(init_log_std=-2.0), env_kw=dict(
                 action="increment", delta=0.25, time_left=True, focus=0.75)),
-            ppo=dict(episodes=15_000, num_envs=64, env_kw=dict(focus=0.75),
+            ppo=dict(episodes=15_000, num_envs=64, env_kw=dict(time_left=True, focus=0.75),
                      ppo_kw=dict(init_log_std=-4.0)),
-            ppo_k1=dict(episodes=15_000, num_envs=64, k=1, ppo_kw=dict(init_log_std=-0.5))),
+            ppo_k1=dict(episodes=15_000, num_envs=64, k=1, env_kw=dict(time_left=True),
+                        ppo_kw=dict(init_log_std=-0.5))),
         "circle": dict(
             seeds=3, search=None,
             cesn=dict(feedback=True, augment="relabel", n_reservoir=600, spectral_radius=0.5,

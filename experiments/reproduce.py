@@ -51,7 +51,7 @@ from experiments.protocols import (  # noqa: E402
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # the project's folder
 MODELS = ("pd", "cesn", "search", "darc", "ppo", "ppo_k1")
 CURVE_POINTS = 10     # test-set evaluations during each training run
-HISTORY = ("episodes", "std", "approx_kl", "policy_steps")   # kept of every PPO update
+HISTORY = ("episodes", "std", "approx_kl", "policy_steps", "unbootstrapped_cuts")  # per update
 
 
 # ---------------------------------------------------------------------------------------
