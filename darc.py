@@ -214,7 +214,7 @@ class CESN:
                 continue
             try:
                 a = np.stack([d[key] for d in demos]).astype(float)
-            except (KeyError, ValueError) as e:
+            except (KeyError, ValueError, TypeError, IndexError) as e:
                 raise ValueError(f"every demonstration needs a {key} of the same length "
                                  f"({e!r})") from None
             if a.ndim != 3 or a.shape[-1] != n or not np.isfinite(a).all():
@@ -283,7 +283,11 @@ def read_npz(path, writer):
             raise ValueError("an .npy array, not an .npz archive")
         with data:
             return dict(data)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+    except (ValueError, EOFError, zipfile.BadZipFile) as e:
+        # NumPy takes a file that is no archive for a pickle, and says how to load that
+        why = "not an .npz archive" if "pickle" in str(e) else str(e)
+        raise ValueError(f"{path} is not a file written by {writer} ({why})") from None
+    except OSError as e:
         raise ValueError(f"{path} is not a file written by {writer} ({e})") from None
 
 
@@ -349,7 +353,10 @@ def task_spec(task):
         spec[name] = int(v) if whole else float(v)
 
     def pair(name):
-        v = np.asarray(spec[name], float) if spec[name] is not None else None
+        try:
+            v = np.asarray(spec[name], float)
+        except (TypeError, ValueError):
+            v = None
         if v is None or v.shape != (2,) or not np.all(np.isfinite(v)):
             raise ValueError(f"task field {name!r} must be two finite numbers, got {spec[name]!r}")
         spec[name] = tuple(v.tolist())
@@ -376,6 +383,9 @@ def task_spec(task):
     else:
         number("gamma_L")
         pair("sector")
+        if not spec["sector"][0] < spec["sector"][1]:
+            raise ValueError(f"task field 'sector' must be (low, high) angles with low < high, "
+                             f"got {spec['sector']!r}")
     obstacle = spec["obstacle"]
     if obstacle is not None and not isinstance(obstacle, r2d.Obstacle):
         try:
@@ -486,6 +496,9 @@ def training_targets(obstacle=None):
         train = train[clears(train, obstacle, 0.01)]
         far = polar_grid(np.linspace(0.12, 0.17, 4), np.linspace(25, 70, 16))
         far = far[clears(far, obstacle, 0.01)]
+        if len(train) == 0 or len(far) == 0:
+            raise ValueError(f"the obstacle {obstacle!r} leaves too few demonstration targets "
+                             "clear of it: move it out of the demonstrated sector's core")
         train = np.vstack([train, far[np.linspace(0, len(far) - 1, 80 - len(train)).astype(int)]])
         interp = interp[clears(interp, obstacle, 0.01)]
     return train, interp
@@ -555,8 +568,8 @@ class TaskEnv:
                              f"does), got action={action!r}, delta={delta!r}")
         if not 0 <= focus < 1:
             raise ValueError(f"focus must be in [0, 1), got {focus!r}")
-        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if cesn is not None and not isinstance(cesn, CESN):
+            raise ValueError(f"cesn must be a darc.CESN (or None), got {type(cesn).__name__}")
         if cesn is not None and (cesn.W_out is None or cesn.n_output != 4 or cesn.n_context != 2
                                  or cesn.n_feedback not in (0, 4) or cesn.n_input):
             raise ValueError("cesn must be a fitted CESN with context (2), feedback (q, qdot) or "
@@ -570,14 +583,19 @@ class TaskEnv:
         if not isinstance(self.k, (int, np.integer)) or self.k < 1 or self.steps % self.k:
             raise ValueError(f"k={self.k!r} must be a positive divisor of the episode length "
                              f"{self.steps}")
-        goals = np.asarray(goals, float)
-        if goals.ndim == 2:
-            goals = np.repeat(goals[:, None], self.steps, axis=1)
-        if goals.ndim != 3 or goals.shape[1:] != (self.steps, 2) or len(goals) == 0:
+        try:
+            given = np.asarray(goals, float)
+        except (TypeError, ValueError):
+            raise ValueError("goals must be an array of numbers of shape (n, 2) or "
+                             f"(n, {self.steps}, 2)") from None
+        if not (given.shape[1:] in ((2,), (self.steps, 2)) and len(given) >= 1):
             raise ValueError(f"goals must have shape (n, 2) or (n, {self.steps}, 2) with n >= 1, "
-                             f"got {goals.shape}")
-        if not np.all(np.isfinite(goals)):
+                             f"got {given.shape}")
+        if not np.all(np.isfinite(given)):
             raise ValueError("goals must be finite: they hold NaN or inf")
+        goals = given if given.ndim == 3 else np.repeat(given[:, None], self.steps, axis=1)
+        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         # The env holds its own reservoir state (a shallow copy shares the CESN's weights), so
         # that evaluating during training does not disturb the training episodes.
         self.goals, self.cesn, self.num_envs = goals, copy.copy(cesn), int(num_envs)
@@ -811,15 +829,18 @@ class Model:
         """evaluate()'s dict for this model on goals. options (k and TaskEnv's) may repeat the
         file's; one that contradicts it is a ValueError. arms: TaskEnv's (the simulator)."""
         saved = {"k": self.k, **self.options}
-        clash = {key: value for key, value in options.items()
-                 if key not in saved or saved[key] != value}
+        unknown = sorted(set(options) - set(saved))
+        if unknown:
+            raise ValueError(f"unknown option {', '.join(unknown)}: a model's are {', '.join(saved)}")
+        clash = {key: value for key, value in options.items() if saved[key] != value}
         if clash:
             raise ValueError(f"this model runs with {saved}; {clash} contradicts it")
         return evaluate(self.act, self.task, goals, cesn=self.cesn, k=self.k,
                         env_kw={**self.options, "arms": arms})
 
     def save(self, path):
-        """One .npz file: the task, k, the options, the agent's and the CESN's arrays."""
+        """One .npz file: the task, k, the options, the agent's and the CESN's arrays (NumPy
+        adds .npz to a path without it)."""
         parts = [("agent.", self.agent.arrays())]
         if self.cesn is not None:
             parts.append(("cesn.", self.cesn.arrays()))

@@ -8,15 +8,24 @@ Single file, imports only numpy, so it can be copied alone into another project.
 
 The algorithm is Schulman et al. (2017), in three readings chosen by flags of PPO:
   CleanRL's (the defaults): orthogonal initialisation, a learned state-independent log std
-      (init_log_std), GAE (returns="gae"), per-minibatch advantage normalisation, global-norm
-      gradient clipping (max_grad_norm), running observation normalisation (normalize_obs),
-      reward scaling by the std of a running discounted return (scale_rewards), linear
-      learning-rate annealing (anneal_lr); the value loss is not clipped.
+      (init_log_std), GAE (returns="gae"), per-minibatch advantage normalisation, the
+      gradient's norm clipped over both networks together (max_grad_norm), running
+      observation normalisation (normalize_obs), rewards scaled by the std of a running
+      discounted return and clipped at +-10 (scale_rewards), linear learning-rate annealing
+      (anneal_lr), torch.optim.Adam's update (Adam); the value loss is not clipped. Where it
+      differs: two Adams, so that the actor and the critic can have their own rates (CleanRL
+      has one at one rate: with lr_actor = lr_critic they are the same), no clip of the value
+      loss (CleanRL's clip_vloss), and V(final obs) bootstraps a truncated episode (CleanRL
+      takes a truncation for a termination).
   Spinning Up's: returns="rewards_to_go" (the critic fits discounted returns) and target_kl
       (an update's policy steps stop early on the approximate KL).
   PPO-PyTorch's (nikhilbarhate99): returns="normalized_mc" (standardised Monte Carlo returns,
-      A = return - V), fixed_std with its schedule std_decay instead of a learned std, and
-      tanh_mean (a tanh on the policy's mean).
+      A = return - V from the critic at each step), fixed_std with its schedule std_decay
+      instead of a learned std, and tanh_mean (a tanh on the policy's mean). Where it differs:
+      orthogonal initial weights (PPO-PyTorch: torch's default), the std lowered only between
+      rollouts (PPO-PyTorch's schedule can land inside one), an env's observations and
+      returns kept in float64.
+experiments/ppo_vs_torch.py checks one full update of each reading against PyTorch.
 The other settings (sizes, epochs, minibatches, learning rates, dtype, ...) are numbers that
 any reading sets; PPO's docstring gives each.
 """
@@ -255,8 +264,8 @@ class PPO:
                       "rewards_to_go": A by GAE, target the discounted return, bootstrapped
                       where a rollout cuts an episode (Spinning Up);
                       "normalized_mc": target the discounted return within the rollout (no
-                      bootstrap), standardised over it, and A = target - V, not normalised
-                      (PPO-PyTorch)
+                      bootstrap), standardised over it, and A = target - V with the critic
+                      of each step (not the rollout's), not normalised (PPO-PyTorch)
     PPO-PyTorch's reading (with returns="normalized_mc"):
       fixed_std       a fixed policy std instead of a learned log std (None: learned)
       std_decay       (step, every, floor): the fixed std falls by step every `every`
@@ -360,6 +369,9 @@ class PPO:
         n = len(obs)
         mean, a_cache = self.mean(obs)
         v, c_cache = self.critic.forward(obs)
+        if self.returns == "normalized_mc":
+            # PPO-PyTorch's A = R - V with the critic as it is now (detached), at every epoch
+            adv = ret - v[:, 0]
         std = np.exp(self.log_std)
         z = (act - mean) / std
         logp = -0.5 * np.sum(z ** 2, axis=1) - np.sum(self.log_std) - 0.5 * self.act_dim * LOG_2PI
@@ -407,7 +419,7 @@ class PPO:
             for idx in batches:
                 a = adv[idx]
                 if self.returns != "normalized_mc":    # PPO-PyTorch standardises the returns
-                    a = (a - a.mean()) / (a.std() + 1e-8)
+                    a = (a - a.mean()) / (a.std(ddof=1) + 1e-8)   # torch's std: unbiased
                 loss, s = self.loss_and_grad(obs[idx], act[idx], logp[idx], a, ret[idx])
                 if not np.isfinite(loss):
                     raise FloatingPointError(f"PPO loss became {loss} after {self.total_steps} "
@@ -581,7 +593,9 @@ class PPO:
             with data:
                 arrays = dict(data)
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-            raise ValueError(f"{path} is not a file written by PPO.save ({e})") from None
+            # NumPy takes a file that is no archive for a pickle, and says how to load that
+            why = "not an .npz archive" if "pickle" in str(e) else str(e)
+            raise ValueError(f"{path} is not a file written by PPO.save ({why})") from None
         return cls.from_arrays(arrays, path)
 
 

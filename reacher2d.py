@@ -104,8 +104,10 @@ def inverse_kinematics(p, elbow=1):
     d2 = np.sum(p ** 2, axis=-1)
     c2 = (d2 - L1 ** 2 - L2 ** 2) / (2 * L1 * L2)
     if np.any(np.abs(c2) > 1 + 1e-12):
-        raise ValueError(f"target {p.tolist()} is unreachable: its distance from the base "
-                         f"must lie in [{abs(L1 - L2):.3f}, {L1 + L2:.3f}] m")
+        bad = p.reshape(-1, 2)[np.abs(c2.reshape(-1)) > 1 + 1e-12]
+        raise ValueError(f"{len(bad)} target(s) unreachable, the first {bad[0].tolist()}: a "
+                         f"target's distance from the base must lie in [{abs(L1 - L2):.3f}, "
+                         f"{L1 + L2:.3f}] m")
     q2 = elbow * np.arccos(np.clip(c2, -1.0, 1.0))
     q1 = np.arctan2(p[..., 1], p[..., 0]) - np.arctan2(L2 * np.sin(q2), L1 + L2 * np.cos(q2))
     q1 = (q1 + np.pi) % (2 * np.pi) - np.pi

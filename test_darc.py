@@ -598,10 +598,10 @@ def test_rewards_to_go_and_normalised_monte_carlo_returns_by_hand():
 # paths): updates, the sums of the actor's, the critic's and the log std's parameters, and the
 # sum of the mean returns.
 OURS_TRAINING = {
-    "short": [3, 4.233821690470282, -21.397865399084303, -3.136563151770254, -19.938348133198204],
-    "long": [4, 5.505847277030383, -17.519981615158134, -4.014936763219808, -86.85325259845447],
-    "track": [3, 5.591342291177375, -18.022419405766225, -6.007699246438046, -19.1252986274553],
-    "k1": [3, 5.695625714737192, -17.76857624290104, -1.0049019902540859, 0]}
+    "short": [3, 5.377777302068548, -21.26275434657449, -3.119224555950945, -19.423783963018447],
+    "long": [4, 5.198639223908741, -17.457510962391474, -4.015397614265726, -84.74043971992137],
+    "track": [3, 5.5911347632052175, -18.02236186255557, -6.0076983775481985, -19.12527486494684],
+    "k1": [3, 5.696653808164309, -17.78405783019806, -1.0049359109735616, 0]}
 OURS_SCRIPT = """
 import json, darc
 from experiments.protocols import PROTOCOLS
@@ -672,6 +672,159 @@ def test_gae_matches_direct_computation_with_episode_ends():
     assert np.allclose(ret, adv + val)
 
 
+class _TwoEnds:
+    """Two envs of 2-step episodes, one number observed (its step count, env 1 offset by 1):
+    env 0's episodes are truncated (a time limit), env 1's terminated. Rewards are 1, and a
+    reward of 1000 at the start of every fourth step, so that a scaled reward reaches the clip."""
+    num_envs = 2
+
+    def reset(self, seed=None):
+        self.t, self.steps = np.zeros(2), 0
+        return self._obs(), {}
+
+    def _obs(self):
+        return (0.1 * self.t + np.arange(2))[:, None]
+
+    def step(self, action):
+        self.t += 1
+        self.steps += 1
+        reward = np.full(2, 1000.0 if self.steps % 4 == 1 else 1.0)
+        end = self.t >= 2
+        final = np.where(end[:, None], self._obs(), np.nan)
+        self.t[end] = 0
+        return (self._obs(), reward, end & np.array([False, True]),
+                end & np.array([True, False]), {"final_obs": final})
+
+
+def _spy_update(agent):
+    """Record what learn() hands to update(), with V of the final observations beforehand."""
+    seen = []
+    real = agent.update
+
+    def spy(obs, act, logp, adv, ret):
+        seen.append({"obs": obs.copy(), "adv": adv.copy(), "ret": ret.copy(),
+                     "v_final": agent.value(np.array([[0.2], [1.2]]))})
+        return real(obs, act, logp, adv, ret)
+    agent.update = spy
+    return seen
+
+
+def test_learn_bootstraps_a_truncation_from_its_final_observation_and_not_a_termination():
+    agent = ppo.PPO(1, 2, hidden=(8,), rollout_steps=6, epochs=1, gamma=0.9, gae_lambda=0.0,
+                    normalize_obs=False, scale_rewards=False, seed=0)
+    seen = _spy_update(agent)
+    agent.learn(_TwoEnds(), total_steps=6, log_every=0)
+    (s,) = seen
+    ret = s["ret"].reshape(3, 2)         # (step, env); lambda 0: R_t = r_t + gamma V_next
+    rew = np.array([[1000.0, 1000.0], [1.0, 1.0], [1.0, 1.0]])
+    assert np.isclose(ret[1, 0], rew[1, 0] + 0.9 * s["v_final"][0])    # truncated: V(final obs)
+    assert ret[1, 1] == rew[1, 1]                                       # terminated: 0
+    assert abs(s["v_final"][0]) > 1e-3         # so that a V(final obs) of 0 would show
+
+
+def test_running_mean_std_is_the_stream_with_its_prior():
+    rng, rms, seen = np.random.default_rng(0), ppo.RunningMeanStd((3,)), []
+    for n in (1, 7, 64, 5):
+        x = rng.normal(2.0, 3.0, (n, 3))
+        rms.update(x)
+        seen.append(x)
+    x = np.concatenate(seen)
+    # the prior is a weight of 1e-4 at mean 0, variance 1 (CleanRL's RunningMeanStd)
+    count = 1e-4 + len(x)
+    mean = x.sum(0) / count
+    var = (1e-4 * (1.0 + mean ** 2) + np.sum((x - mean) ** 2, 0)) / count
+    assert np.allclose(rms.mean, mean, rtol=1e-12) and np.allclose(rms.var, var, rtol=1e-12)
+    assert rms.count == count
+
+
+def test_learn_scales_rewards_by_the_running_return_std_and_clips_them_at_10():
+    agent = ppo.PPO(1, 2, hidden=(8,), rollout_steps=8, epochs=1, gamma=0.9, gae_lambda=1.0,
+                    normalize_obs=False, seed=0)
+    agent.critic.params[:] = 0.0       # V = 0: the targets are the scaled rewards-to-go
+    seen = _spy_update(agent)
+    agent.learn(_TwoEnds(), total_steps=8, log_every=0)
+    # By hand, CleanRL's NormalizeReward (gym 0.23): the discounted return of each env's episode
+    # so far, its running variance over every env and step (prior weight 1e-4 at variance 1),
+    # the reward over sqrt(var + 1e-8), then clipped at +-10; the return is zeroed at an end.
+    disc, history, scaled = np.zeros(2), [], np.zeros((4, 2))
+    for step in range(4):
+        r = 1000.0 if step % 4 == 0 else 1.0
+        disc = disc * 0.9 + r
+        history.extend(disc)
+        h = np.array(history)
+        count = 1e-4 + len(h)
+        mean = h.sum() / count
+        var = (1e-4 * (1 + mean ** 2) + np.sum((h - mean) ** 2)) / count
+        scaled[step] = np.clip(r / np.sqrt(var + 1e-8), -10, 10)
+        if step % 2 == 1:
+            disc[:] = 0.0
+    assert scaled[0, 0] == 10.0 and scaled[1, 0] < 10.0          # the clip is reached
+    ret = seen[0]["ret"].reshape(4, 2)
+    by_hand = np.stack([scaled[0] + 0.9 * scaled[1], scaled[1], scaled[2] + 0.9 * scaled[3],
+                        scaled[3]])
+    assert np.allclose(ret, by_hand, rtol=1e-12)
+
+
+def test_advantages_are_normalised_per_minibatch_where_the_reading_does():
+    for returns, normalised in (("gae", True), ("normalized_mc", False)):
+        agent = ppo.PPO(4, 2, hidden=(8,), minibatch_size=64, epochs=2, returns=returns)
+        seen, real = [], agent.loss_and_grad
+
+        def spy(obs, act, old_logp, adv, ret):
+            seen.append(adv.copy())
+            return real(obs, act, old_logp, adv, ret)
+        agent.loss_and_grad = spy
+        data = _rollout(agent)
+        agent.update(*data)
+        assert len(seen) == 8
+        if normalised:
+            assert all(abs(a.mean()) < 1e-12 and np.isclose(a.std(ddof=1), 1.0) for a in seen)
+        else:          # PPO-PyTorch: A = return - V, the critic's at each step
+            assert len(seen[0]) == 64
+
+
+def test_ppo_loss_is_the_clipped_objective_with_value_and_entropy_terms_by_hand():
+    rng = np.random.default_rng(4)
+    agent = ppo.PPO(3, 2, hidden=(8,), seed=4, clip=0.2, ent_coef=0.05, vf_coef=0.7)
+    agent.log_std[:] = [-0.4, 0.3]
+    obs, act = rng.standard_normal((64, 3)), rng.standard_normal((64, 2))
+    mean, std = agent.mean(obs)[0], np.exp(agent.log_std)
+    logp = np.sum(-0.5 * ((act - mean) / std) ** 2 - np.log(std) - 0.5 * np.log(2 * np.pi), 1)
+    old_logp = logp - rng.uniform(-0.6, 0.6, 64)                  # ratios in [0.55, 1.8]
+    adv, ret = rng.standard_normal(64), rng.standard_normal(64)
+    ratio = np.exp(logp - old_logp)
+    assert np.mean(np.abs(ratio - 1) > 0.2) > 0.3                   # many clipped, both signs
+    l_clip = np.mean(np.minimum(ratio * adv, np.clip(ratio, 0.8, 1.2) * adv))
+    v = agent.critic.forward(obs)[0][:, 0]
+    entropy = np.sum(np.log(std) + 0.5 * np.log(2 * np.pi * np.e))  # a Gaussian's, per action
+    by_hand = -l_clip + 0.7 * 0.5 * np.mean((v - ret) ** 2) - 0.05 * entropy
+    loss, stats = agent.loss_and_grad(obs, act, old_logp, adv, ret)
+    assert np.isclose(loss, by_hand, rtol=1e-12) and np.isclose(stats["entropy"], entropy)
+    # More entropy lowers the loss: the bonus's gradient on the log std is -ent_coef.
+    base = agent.log_std_grad.copy()
+    agent.ent_coef = 0.0
+    agent.loss_and_grad(obs, act, old_logp, adv, ret)
+    assert np.allclose(base - agent.log_std_grad, -0.05)
+
+
+def test_adam_is_torchs_update_step_for_step():
+    # torch.optim.Adam's algorithm as its documentation writes it (amsgrad off, no weight
+    # decay): m = b1 m + (1 - b1) g, v = b2 v + (1 - b2) g^2, m_hat = m / (1 - b1^t),
+    # v_hat = v / (1 - b2^t), theta -= lr m_hat / (sqrt(v_hat) + eps).
+    rng = np.random.default_rng(5)
+    for eps in (1e-5, 1e-8):
+        start = rng.standard_normal(50)
+        mine, theta = start.copy(), start.copy()
+        opt = ppo.Adam([mine], lr=1e-3, eps=eps)
+        m, v = np.zeros(50), np.zeros(50)
+        for t in range(1, 301):
+            g = rng.standard_normal(50) * 10.0 ** rng.uniform(-8, 0, 50)   # 1e-8 to 1
+            opt.step([g])
+            m, v = 0.9 * m + 0.1 * g, 0.999 * v + 0.001 * g * g
+            theta = theta - 1e-3 * (m / (1 - 0.9 ** t)) / (np.sqrt(v / (1 - 0.999 ** t)) + eps)
+        assert np.max(np.abs(mine - theta) / np.abs(theta - start)) <= 1e-10, eps
+
+
 def test_ppo_learns_point_mass():
     agent = ppo.PPO(4, 2, seed=0)
     agent.learn([ppo.PointMass() for _ in range(8)], total_steps=40_000, log_every=0)
@@ -690,7 +843,7 @@ def test_ppo_same_seed_same_history():
     assert run() == run()
 
 
-def test_ppo_accepts_a_vector_env_and_bootstraps_truncation():
+def test_ppo_accepts_a_vector_env_as_it_takes_a_list_of_envs():
     class VecPoint:      # the same task as ListVecEnv of PointMass, as one batched object
         def __init__(self, n):
             self.num_envs, self.inner = n, ppo.ListVecEnv([ppo.PointMass() for _ in range(n)])
@@ -941,14 +1094,15 @@ def test_collision_penalty_and_circle_terminal_reward_by_hand():
     hits = 0
     for _ in range(4):
         _, r, _, _, info = env.step(np.array([[1.0, -0.3]]))
-        by_hand = 0.0
+        by_hand, decision_hits = 0.0, 0
         for _ in range(5):
             arm.step(np.array([1.0, -0.3]))
             d, hit = np.linalg.norm(arm.fingertip - goal[0]), arm.in_collision()
             by_hand += -0.5 * d + 1.0 * (d < 0.005) - 10.0 * hit
-            hits += hit
-        assert np.isclose(r[0], by_hand)
-    assert hits > 0 and info["collision_steps"].sum() <= hits
+            decision_hits += hit
+        assert np.isclose(r[0], by_hand) and info["collision_steps"][0] == decision_hits
+        hits += decision_hits
+    assert hits > 0
     # Circle: the terminal reward of the last decision is c - eta * (mean distance to the target).
     goals = darc.circle_goals()
     env = darc.TaskEnv("circle", goals, num_envs=1, k=5, autoreset=False)
@@ -997,14 +1151,16 @@ def test_search_with_a_grid_of_one_phase_returns_the_grids_best():
     assert np.allclose(found["final_distance"], by_hand.min(axis=0), atol=1e-9)
     assert found["rollouts"] == len(grid)
     more = darc.search_contexts("reach", goals, cesn, phases=2, population=8, iterations=3)
-    assert more["rollouts"] == 24 and np.all(np.abs(more["plan"]) <= 1)
+    alone = darc.evaluate(darc.zero_action, "reach", goals, cesn=cesn)["final_distance"]
+    # a = 0 (the CESN alone) is a candidate of the first iteration: the search never loses to it
+    assert more["rollouts"] == 24 and np.all(more["final_distance"] <= alone + 1e-12)
+    assert np.any(more["final_distance"] < alone - 1e-3)
     # hold: one phase of one decision, then the CESN alone (a = 0: the context is the target)
     first = darc.search_contexts("reach", goals, cesn, phases=1, hold=1, population=4,
                                  iterations=1)
     assert np.allclose(first["contexts"][:, 25:], goals[:, None], rtol=0, atol=1e-15)
     assert not np.allclose(first["contexts"][:, :25], goals[:, None])
     # With the paper's mapping the search starts at the CESN alone, a = target / REACH.
-    alone = darc.evaluate(darc.zero_action, "reach", goals, cesn=cesn)["final_distance"]
     box = darc.search_contexts("reach", goals, cesn, phases=2, population=4, iterations=1,
                                env_kw=dict(action="context"))
     assert np.all(box["final_distance"] <= alone + 1e-9)
@@ -1122,11 +1278,15 @@ def test_a_task_with_a_missing_unknown_or_bad_field_is_refused_by_name():
                        (dict(circle, steps=2.5), "'steps' must be a finite positive whole"),
                        (dict(circle, center=None), "'center' is None, but a tracking task"),
                        (dict(circle, gamma_L=1.0), "'gamma_L' must be None in a tracking"),
-                       (dict(circle, obstacle=(0.1, 0.1)), "'obstacle' must be a reacher2d")):
+                       (dict(circle, obstacle=(0.1, 0.1)), "'obstacle' must be a reacher2d"),
+                       (dict(circle, center="ab"), "'center' must be two finite"),
+                       (dict(darc.TASKS["reach"], sector=(150.0, -45.0)), "low < high")):
         with pytest.raises(ValueError, match=match):
             darc.task_spec(bad)
         with pytest.raises(ValueError, match=match):
             darc.target_sets(bad)
+    with pytest.raises(ValueError, match="too few demonstration targets"):
+        darc.target_sets(dict(darc.TASKS["obstacle"], obstacle=((0.1, 0.06), 0.05)))
     for call in (lambda: darc.TaskEnv("reech", np.zeros((1, 2))),
                  lambda: darc.evaluate_pd("reech", np.zeros((1, 2))),
                  lambda: darc.fit_task_cesn("reech"),
@@ -1159,9 +1319,17 @@ def test_task_env_has_gymnasiums_spaces_reset_and_step():
         with pytest.raises(ValueError, match="goal_indices"):
             env.reset(options=bad)
     env.close()
-    for bad in (np.zeros((0, 2)), np.full((2, 2), np.nan), np.zeros((2, 3)), np.zeros((2, 7, 2))):
-        with pytest.raises(ValueError, match="goals must"):
+    for bad, says in ((np.zeros((0, 2)), r"got \(0, 2\)"), (np.full((2, 2), np.nan), "NaN"),
+                      (np.zeros((2, 3)), r"got \(2, 3\)"), (np.zeros((2, 7, 2)), r"\(2, 7, 2\)"),
+                      ([[0.1, 0.1], [0.1]], "array of numbers")):
+        with pytest.raises(ValueError, match="goals must.*" + says):
             darc.TaskEnv("reach", bad)
+    with pytest.raises(ValueError, match="goals must"):      # not num_envs, which it derives
+        darc.evaluate(darc.zero_action, "reach", np.zeros((0, 2)))
+    with pytest.raises(ValueError, match="cesn must be a darc.CESN"):
+        darc.TaskEnv("reach", goals, cesn="cesn")
+    with pytest.raises(ValueError, match="every demonstration"):
+        darc.CESN(2, 4, 4, n_reservoir=10).fit([1, 2, 3])
     for bad in (0, -2, 2.5):
         with pytest.raises(ValueError, match="num_envs"):
             darc.TaskEnv("reach", goals, num_envs=bad)
@@ -1189,6 +1357,8 @@ def test_a_model_is_one_file_that_evaluates_alone_and_refuses_other_options(tmp_
             loaded.evaluate(goals, action="offset")
         with pytest.raises(ValueError, match="contradicts"):
             loaded.evaluate(goals, k=5)
+        with pytest.raises(ValueError, match="unknown option foo"):
+            loaded.evaluate(goals, foo=1)
     # A task of one's own travels in the file too.
     mine = dict(darc.TASKS["circle"], center=(-0.02, 0.12), radius=0.05)
     own = darc.Model(model.agent, mine, None, None, dict(time_left=True))
@@ -1211,8 +1381,9 @@ def test_truncated_or_foreign_files_are_refused_clearly(tmp_path):
         (tmp_path / "cut.npz").write_bytes(whole[:len(whole) // 2])
         (tmp_path / "text.npz").write_text("not numbers")
         for bad in ("cut.npz", "text.npz"):
-            with pytest.raises(ValueError, match=f"not a file written by {writer}"):
+            with pytest.raises(ValueError, match=f"not a file written by {writer}") as e:
                 load(tmp_path / bad)
+            assert "pickle" not in str(e.value)      # NumPy's advice for pickles misleads here
     with pytest.raises(ValueError, match="not a file written by Model.save"):
         darc.load_model(tmp_path / "cesn.npz")        # a CESN is not a model
     # The CESN file keeps a checksum of the weights load() regenerates from the seed.
@@ -1284,8 +1455,10 @@ def test_darc_works_copied_with_the_arm_and_the_ppo_alone(tmp_path):
     run = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
                          text=True, timeout=120, env={**os.environ, "PYTHONPATH": ""})
     assert run.returncode == 0, run.stderr[-2000:]
-    hits, updates = map(int, run.stdout.split())
-    assert 0 <= hits <= 4 and updates == 2
+    # the copies compute what the project's files compute, in a process like this one
+    here = subprocess.run([sys.executable, "-c", code], cwd=HERE, capture_output=True,
+                          text=True, timeout=120)
+    assert run.stdout == here.stdout and run.stdout.split()[1] == "2"      # 2 updates
 
 
 def test_load_trained_reproduces_the_committed_reaching_success(tmp_path):
@@ -1305,6 +1478,8 @@ def test_load_trained_reproduces_the_committed_reaching_success(tmp_path):
     (tmp_path / "summary.json").write_text(json.dumps({"obstacle": {}}))   # no reaching run
     with pytest.raises(ValueError, match="no trained models for 'reach'"):
         reproduce.load_trained("reach", str(tmp_path))
+    with pytest.raises(ValueError, match="takes a task's name"):
+        reproduce.load_trained(darc.TASKS["reach"], "results")
 
 
 def test_animate_writes_a_gif_with_the_frames_asked_for(tmp_path):

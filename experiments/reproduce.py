@@ -123,12 +123,15 @@ def run_model(task, model, seed, cesn, sets, settings=None, save_dir=None):
         run = lambda agent, goals: darc.evaluate(agent.act, task, goals, cesn=net, k=k,
                                                  env_kw=env_kw)
 
+        # the log's test figure: reaching's successes, or the circle's error in mm as the tables
+        score = (lambda v: f"{v * 1000:.2f} mm") if task == "circle" else (lambda v: f"{v:.4g}")
+
         def progress(agent, entry):
             if entry["episodes"] >= every * (len(curve) + 1):
                 curve.append((entry["episodes"], task_score(task, run(agent, sets["test"]))))
                 print(f"  {task:8s} {model:6s} seed {seed}  episodes {entry['episodes']:6d}/"
                       f"{episodes}  mean return {entry['mean_return']:8.2f}  test "
-                      f"{curve[-1][1]:.4g}  std {entry['std']:.3g}  "
+                      f"{score(curve[-1][1])}  std {entry['std']:.3g}  "
                       f"{time.perf_counter() - t0:6.1f} s", flush=True)
 
         agent, updates = darc.train(task, sets["test"], episodes, cesn=net, k=k, seed=seed,
@@ -231,8 +234,9 @@ def load_trained(task, directory="results", seeds=None):
     options and CESN: model.evaluate(goals). Seed s of a model ran with CESN s. A relative
     directory that is not one from here is read from the project's folder ("results",
     "results/paper": the committed runs)."""
-    if task not in darc.TASKS:
-        raise ValueError(f"unknown task {task!r}: a run has {', '.join(darc.TASKS)}")
+    if not isinstance(task, str) or task not in darc.TASKS:
+        raise ValueError(f"load_trained takes a task's name, one of {', '.join(darc.TASKS)}; "
+                         f"got {task!r}")
     if not os.path.isabs(directory) and not os.path.isdir(directory):
         directory = os.path.join(ROOT, directory)
     try:
@@ -305,7 +309,7 @@ def check_out(out, protocol, full, overwrite):
     if real not in [os.path.realpath(os.path.join(ROOT, d)) for d in COMMITTED.values()]:
         why = "only results/ and results/paper/ take a run, each its protocol's"
     elif real != own:
-        why = f"it holds the other protocol's run, not {protocol!r}'s"
+        why = f"it holds the other protocol's run, not the run of {protocol!r}"
     elif not full:
         why = "only the protocol's full run (no --quick, --seeds, --episodes or --models) goes there"
     else:
@@ -429,15 +433,16 @@ def against_committed(summary, label, committed):
 
 
 def whole_updates(task, settings):
-    """The episodes a trained model's run trains: PPO.learn runs whole updates of
-    rollout_steps // num_envs decisions per env (at least one), the rest rounded down."""
+    """The episodes a trained model's run ends: PPO.learn runs whole updates of
+    rollout_steps // num_envs decisions per env (at least one), and each env ends the whole
+    episodes that fit in its decisions."""
     spec, ppo_kw = darc.TASKS[task], settings["ppo_kw"]
     decisions = spec["steps"] // (settings["k"] or spec["k"])
     n_env = settings["num_envs"]
     default = inspect.signature(ppo_numpy.PPO).parameters["rollout_steps"].default
-    per_update = max(1, ppo_kw.get("rollout_steps", default) // n_env) * n_env
-    updates = max(1, settings["episodes"] * decisions // per_update)
-    return updates * per_update // decisions
+    per_env = max(1, ppo_kw.get("rollout_steps", default) // n_env)
+    updates = max(1, settings["episodes"] * decisions // (per_env * n_env))
+    return n_env * (updates * per_env // decisions)
 
 
 def main(argv=None):
@@ -470,7 +475,8 @@ def main(argv=None):
         parser.error("--seeds, --episodes and --workers must be positive")
     models = None if args.models is None else args.models.split(",")
     if models is not None and (not models or not set(models) <= set(MODELS)):
-        parser.error(f"--models takes names from {', '.join(MODELS)}, got {args.models!r}")
+        bad = ", ".join(repr(m) for m in models if m not in MODELS) or repr(args.models)
+        parser.error(f"--models takes names from {', '.join(MODELS)}, got {bad}")
     tasks = list(darc.TASKS) if args.task == "all" else [args.task]
     if args.show_settings:
         table = {task: run_settings(args.protocol, task, args.quick, args.episodes)

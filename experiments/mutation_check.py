@@ -1,0 +1,78 @@
+"""Break ppo_numpy.py on purpose and see which fast tests catch it: each mutation below must
+fail at least one test of `python test_darc.py` on any x86-64 machine (no golden number needed).
+
+    python experiments/mutation_check.py
+
+Each mutation is one text replacement in a copy of the project (in a temporary folder); the
+fast tests run there, and the failing ones are printed. A mutation that no test catches is
+reported as such, and the script exits 1."""
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+MUTATIONS = {   # name: (the text in ppo_numpy.py, what it becomes)
+    "V(final obs) replaced by 0 at truncation": (
+        "np.where(term[end], 0.0,\n                                                      "
+        "self.critic.forward(final)[0][:, 0])",
+        "np.where(term[end], 0.0, 0.0)"),
+    "GAE's lambda ignored": (
+        "last = delta[t] + gamma * lam * (1.0 - episode_end[t]) * last",
+        "last = delta[t] + gamma * (1.0 - episode_end[t]) * last"),
+    "Adam's bias correction removed": (
+        "step, root = self.lr / (1 - b1 ** self.t), np.sqrt(1 - b2 ** self.t)",
+        "step, root = self.lr, 1.0"),
+    "RunningMeanStd frozen": (
+        "        n = x.shape[0]\n", "        return\n"),
+    "reward scaling skipped": (
+        "rew = clip(rew / np.sqrt(self.ret_rms.var + 1e-8), -10.0, 10.0)", "rew = rew"),
+    "advantage normalisation skipped": (
+        "a = (a - a.mean()) / (a.std(ddof=1) + 1e-8)", "a = a"),
+    "the ratio clip removed": (
+        "clipped = np.clip(ratio, 1 - self.clip, 1 + self.clip)", "clipped = ratio"),
+    "the entropy term's sign flipped (loss and gradient)": (
+        "loss = pg_loss + self.vf_coef * v_loss - self.ent_coef * entropy",
+        "loss = pg_loss + self.vf_coef * v_loss + self.ent_coef * entropy"),
+}
+# The entropy's gradient flips with its term: a second replacement for that mutation.
+ALSO = {"the entropy term's sign flipped (loss and gradient)": [(
+    "self.log_std_grad[:] = dlogp @ (z ** 2 - 1) - self.ent_coef",
+    "self.log_std_grad[:] = dlogp @ (z ** 2 - 1) + self.ent_coef")]}
+
+
+def failing_tests(name, project):
+    """The fast tests that fail with mutation `name` (None: none) applied in the copy at
+    `project`."""
+    path = os.path.join(project, "ppo_numpy.py")
+    with open(os.path.join(ROOT, "ppo_numpy.py")) as f:
+        text = f.read()
+    replacements = [] if name is None else [MUTATIONS[name], *ALSO.get(name, ())]
+    for old, new in replacements:
+        if text.count(old) != 1:
+            raise SystemExit(f"{name}: the text to mutate is not in ppo_numpy.py once: {old!r}")
+        text = text.replace(old, new)
+    with open(path, "w") as f:
+        f.write(text)
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                          "test_darc.py"], cwd=project, capture_output=True, text=True)
+    return sorted(set(re.findall(r"^FAILED test_darc.py::(\w+)", run.stdout, re.M)))
+
+
+if __name__ == "__main__":
+    missed = []
+    with tempfile.TemporaryDirectory() as tmp:
+        project = os.path.join(tmp, "project")
+        shutil.copytree(ROOT, project, ignore=shutil.ignore_patterns(".git", "runs", "results"))
+        shutil.copytree(os.path.join(ROOT, "results"), os.path.join(project, "results"))
+        broken = failing_tests(None, project)     # fail without a mutation: not a catch
+        if broken:
+            print(f"failing without a mutation, left out: {', '.join(broken)}")
+        for name in MUTATIONS:
+            caught = [t for t in failing_tests(name, project) if t not in broken]
+            print(f"| {name} | {', '.join(f'`{t}`' for t in caught) or 'NOT CAUGHT'} |",
+                  flush=True)
+            missed += [name] * (not caught)
+    sys.exit(1 if missed else 0)
