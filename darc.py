@@ -20,11 +20,11 @@ those two beside it this file runs on its own (about 12 s on a 2-core machine):
     cesn = darc.fit_task_cesn("reach")                                          # stage 1
     goals = darc.target_sets("reach")["test"]
     alone = darc.evaluate(darc.zero_action, "reach", goals, cesn=cesn)
-    print(darc.successes(alone))                             # the CESN alone: 12 of the 64
+    print(darc.successes(alone))                             # the CESN alone: 9 of the 64
     model, history = darc.train("reach", goals, 3_000, cesn=cesn, ppo_kw=dict(  # stage 2
         rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3, lr_critic=1e-3,
         init_log_std=-1.5))
-    print(darc.successes(model.evaluate(goals)))             # DARC: 34 of the 64
+    print(darc.successes(model.evaluate(goals)))             # DARC: 21 of the 64
     model.save("reach_darc.npz")      # one file: darc.load_model("reach_darc.npz").evaluate(goals)
 
 (TaskEnv's default action, "offset", with the PPO settings of ours' reaching DARC; each
@@ -831,7 +831,8 @@ class Model:
         saved = {"k": self.k, **self.options}
         unknown = sorted(set(options) - set(saved))
         if unknown:
-            raise ValueError(f"unknown option {', '.join(unknown)}: a model's are {', '.join(saved)}")
+            raise ValueError(f"unknown option {', '.join(unknown)}: a model's options are "
+                             f"{', '.join(saved)}")
         clash = {key: value for key, value in options.items() if saved[key] != value}
         if clash:
             raise ValueError(f"this model runs with {saved}; {clash} contradicts it")
@@ -844,7 +845,8 @@ class Model:
         parts = [("agent.", self.agent.arrays())]
         if self.cesn is not None:
             parts.append(("cesn.", self.cesn.arrays()))
-        np.savez(path, format=np.array(self.FORMAT), task=np.array(json.dumps(task_json(self.task))),
+        task = json.dumps(task_json(self.task))
+        np.savez(path, format=np.array(self.FORMAT), task=np.array(task),
                  options=np.array(json.dumps({"k": self.k, **self.options})),
                  **{prefix + name: a for prefix, arrays in parts for name, a in arrays.items()})
 

@@ -722,6 +722,26 @@ def test_learn_bootstraps_a_truncation_from_its_final_observation_and_not_a_term
     assert abs(s["v_final"][0]) > 1e-3         # so that a V(final obs) of 0 would show
 
 
+def test_a_rollout_that_cuts_an_episode_without_a_bootstrap_is_counted():
+    # _TwoEnds' episodes are 2 steps: 3 steps an env cut both envs' second episode in the
+    # first update, and the second update ends with their third; 4 steps cut none.
+    for returns, steps, cuts in (("normalized_mc", 6, [2, 0]), ("normalized_mc", 8, [0, 0]),
+                                 ("gae", 6, [0, 0])):     # GAE bootstraps a cut from V(obs)
+        agent = ppo.PPO(1, 2, hidden=(8,), rollout_steps=steps, epochs=1, returns=returns)
+        history = agent.learn(_TwoEnds(), total_steps=2 * steps, log_every=0)
+        assert [h["unbootstrapped_cuts"] for h in history] == cuts, returns
+    # Every protocol whose reading does not bootstrap gives each env whole episodes.
+    for protocol in PROTOCOLS.values():
+        for task, spec in protocol.items():
+            for model in ("darc", "ppo", "ppo_k1"):
+                run = spec.get(model)
+                if run is None or run["ppo_kw"].get("returns") != "normalized_mc":
+                    continue
+                decisions = darc.TASKS[task]["steps"] // (run.get("k") or darc.TASKS[task]["k"])
+                per_env = run["ppo_kw"]["rollout_steps"] // run["num_envs"]
+                assert per_env % decisions == 0, (task, model)
+
+
 def test_running_mean_std_is_the_stream_with_its_prior():
     rng, rms, seen = np.random.default_rng(0), ppo.RunningMeanStd((3,)), []
     for n in (1, 7, 64, 5):
@@ -1012,6 +1032,24 @@ def test_a_seed_gives_one_cesn_and_two_seeds_two():
     assert len(seen) == 1 and len(next(iter(seen))) == 2 * 8 * 300 * 300
 
 
+def test_one_seed_gives_each_use_its_own_random_stream(monkeypatch):
+    # Every draw of a seeded run goes through ppo_numpy.random_stream(seed, k): record them.
+    used, real = [], ppo.random_stream
+    monkeypatch.setattr(ppo, "random_stream",
+                        lambda seed, k: used.append((seed, k)) or real(seed, k))
+    cesn = darc.fit_task_cesn("reach", 5, n_reservoir=20)
+    darc.train("reach", darc.target_sets("reach")["test"][:4], 4, cesn=cesn, seed=5, num_envs=4,
+               log_every=0, ppo_kw=dict(rollout_steps=8))
+    streams = {k for seed, k in used if seed == 5}
+    assert streams == {0, 1, darc.RESERVOIR, darc.AUGMENTATION, darc.GOALS}   # five uses, five
+    # The reservoir is its stream's draws, and the augmentation noise is not among them.
+    W = real(5, darc.RESERVOIR).uniform(-1, 1, (20, 20))
+    assert np.allclose(cesn.W_x / W, (cesn.W_x / W)[0, 0])
+    noise = real(5, darc.AUGMENTATION).uniform(-1, 1, 400)
+    assert not np.any(np.isin(noise, W))
+    assert not np.any(np.isin(noise, real(5, 0).uniform(-1, 1, 400)))     # nor PPO's weights
+
+
 def test_task_env_actions_give_the_hand_computed_contexts_and_rewards():
     demos = r2d.collect_demonstrations([(0.12, 0.05), (0.1, 0.1)], 50)
     cesn = darc.CESN(2, 4, 4, n_reservoir=50, seed=0).fit(demos, augment="paper")
@@ -1214,7 +1252,7 @@ def test_focus_draws_unsolved_goals_more_and_tracks_success():
     # each goal ended two episodes at once: two steps of the average toward 0 from 1
     assert np.allclose(env.success_rate, 0.8 ** 2)
     assert np.array_equal(darc.TaskEnv("reach", goals, seed=5)._draw(50),
-                          ppo.random_stream(5, darc.GOALS).integers(4, size=50))   # focus 0: uniform
+                          ppo.random_stream(5, darc.GOALS).integers(4, size=50))   # uniform
     for bad in (-0.1, 1.0):
         with pytest.raises(ValueError, match="focus"):
             darc.TaskEnv("reach", goals, focus=bad)

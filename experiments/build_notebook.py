@@ -20,10 +20,11 @@ via Reinforcement Learning for Efficient Robot Skill Synthesis*) learns a skill 
    obstacle, or tracks a moving target.
 
 Every step below runs the project's own code: `reacher2d.py` (the arm), `ppo_numpy.py` (PPO),
-`darc.py` (the method) and `experiments/` (the reproduction). Bar section 8, nothing is trained here: the tables,
-curves and trajectories come from the committed runs (`results/` for `python darc.py`,
-`results/paper/` for `python darc.py --protocol paper`). `python darc.py --quick` trains all
-three tasks in 76 s on a 2-core Xeon; "Run all" here takes about a minute, most of it section 8, which trains DARC on a new task.
+`darc.py` (the method) and `experiments/` (the reproduction). Bar section 8, nothing is trained
+here: the tables, curves and trajectories come from the committed runs (`results/` for `python
+darc.py`, `results/paper/` for `python darc.py --protocol paper`). `python darc.py --quick` trains
+all three tasks in 76 s on a 2-core Xeon; "Run all" here takes about a minute, most of it
+section 8, which trains DARC on a new task.
 ''')
 code(r'''
 import os
@@ -395,17 +396,17 @@ display(Image(filename="results/obstacle.gif"))
 md(r'''
 ## 6. Why the paper protocol's DARC does not learn to reach here
 
-On Reacher's joints the paper's method as written gives DARC 0/128 on reaching (22/256 around the
-obstacle, where the CESN alone gets 58/256). The picture shows
+On Reacher's joints the paper's method as written gives DARC 0/128 on reaching (15/256 around the
+obstacle, where the CESN alone gets 53/256). The picture shows
 the landscape its policy searches: the final distance to one test target for every context held
 through the episode, over each protocol's action box, with seed 0's committed CESN. The paper's
 CESN takes the context alone and drives the arm open loop: neighbouring contexts send the arm to
 far-apart places, and the few that land within 1 cm (red) are isolated cells. Its policy starts
 at a = 0 (the base, the white dot) and explores with a fixed std of 0.1, 2.1 cm of context (the
 white circle), that falls to a sixth of it over the run: around it the reward has no slope toward
-the red cells, and the committed run's DARC reaches none of the 128 test targets. Even the red
-cells pay less than the base: their paths run 1.2 to 5.4 m (the search's successes, seed 0), so
-the bonus c − γL = 100 − 100 L is −22 to −440 (the research record's noise tube). Ours' CESN
+the red cells, and the committed run's DARC reaches few of the 128 test targets. Even the red
+cells pay little: their paths are long, and the bonus c − γL = 100 − 100 L shrinks by 1 a
+centimetre of path (printed below; the research record's noise tube). Ours' CESN
 takes the feedback:
 the distance falls smoothly toward a basin next to the target, within the reach of its
 exploration from the CESN alone (c = target, std e^-1.5 of a 0.2 m offset, 4.5 cm). Ours' panel
@@ -418,8 +419,13 @@ grid = np.stack(np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n)), -1).r
 fig, axes = plt.subplots(1, 2, figsize=(11, 4.8), layout="constrained")
 for ax, protocol, action in zip(axes, ("paper", "ours"), ("context", "offset")):
     net = trained[protocol]["reach"]["cesn"][0]
-    held = darc.evaluate(lambda obs: grid, "reach", np.repeat(goal[None], len(grid), 0),
-                         cesn=net, env_kw=dict(action=action))["final_distance"].reshape(n, n)
+    out = darc.evaluate(lambda obs: grid, "reach", np.repeat(goal[None], len(grid), 0),
+                        cesn=net, env_kw=dict(action=action))
+    held = out["final_distance"].reshape(n, n)
+    if protocol == "paper":     # what the red cells pay: the bonus c - gamma L of their paths
+        L = out["path_length"][out["final_distance"] < darc.SUCCESS_RADIUS]
+        paths = f"paths {L.min():.2f} to {L.max():.2f} m, bonus {100 - 100 * L.max():.0f} to " \
+                f"{100 - 100 * L.min():.0f}" if len(L) else "none"
     context = grid * darc.ARM_REACH if action == "context" else goal + darc.OFFSET_RANGE * grid
     cx, cy = (context[:, i].reshape(n, n) for i in (0, 1))
     mesh = ax.pcolormesh(cx, cy, held, norm=LogNorm(1e-3, 0.3), cmap="viridis_r", shading="nearest")
@@ -437,7 +443,7 @@ fig.colorbar(mesh, ax=axes, label="final distance to the target (m)")
 plt.show()
 std = summaries["paper"]["reach"]["darc"]["history"][0]["std"]
 print(f"the paper protocol's DARC, seed 0: policy std {std[0]:.3f} at its first update, "
-      f"{std[-1]:.3f} at its last ({len(std)} updates)")
+      f"{std[-1]:.3f} at its last ({len(std)} updates); its red cells: {paths}")
 ''')
 md(r'''
 ## 7. Your own target
@@ -481,7 +487,8 @@ CESN (seed 0, stage 1 of ours' circle run, fitted to the obstacle task's point-t
 demonstrations) tracks a circle it was never shown: radius 4 cm instead of 7, centred at
 (-3, 13) cm instead of (0, 11). Alone, with the moving target as its context, it lags and cuts
 the circle short. DARC's stage 2 trains on the new circle here, from scratch, at ours' circle
-settings for 1,600 episodes (under a minute on a 2-core machine), and tracks it more closely.
+settings for 1,536 episodes (whole PPO updates; under a minute on a 2-core machine), and
+tracks it more closely.
 Change `my_task` and run the cell again to try another circle: the arm must be able to reach it
 (1 to 21 cm from the base).
 ''')
@@ -490,7 +497,7 @@ my_task = dict(darc.TASKS["circle"], center=(-0.03, 0.13), radius=0.04)   # metr
 net, goals = trained["ours"]["circle"]["cesn"][0], darc.circle_goals(my_task)
 spec = PROTOCOLS["ours"]["circle"]["darc"]       # offset actions, 64 arms, its PPO settings
 t0 = time.perf_counter()
-model, history = darc.train(my_task, goals, 1600, cesn=net, seed=0, num_envs=spec["num_envs"],
+model, history = darc.train(my_task, goals, 1536, cesn=net, seed=0, num_envs=spec["num_envs"],
                             env_kw=spec["env_kw"], ppo_kw=spec["ppo_kw"], log_every=0)
 print(f"stage 2 on my_task: {history[-1]['episodes']} episodes in {time.perf_counter() - t0:.0f} s")
 runs = {"pd": darc.evaluate_pd(my_task, goals),

@@ -84,6 +84,8 @@ CONFIGS = {
                              ppo=dict(init_log_std=-1.5)),
     # The torque baseline's initial exploration in `ours` (DARC's: -1.5, -2, -3 by task).
     "ppo": dict(protocol="ours", model="ppo"),
+    # The torque baseline without the time left that DARC observes (ours' before 2026-12-18).
+    "ppo_no_time_left": dict(protocol="ours", model="ppo", env=dict(time_left=False)),
     "ppo_std-0.5": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-0.5)),
     "ppo_std-1": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-1.0)),
     "ppo_std-1.5": dict(protocol="ours", model="ppo", ppo=dict(init_log_std=-1.5)),
