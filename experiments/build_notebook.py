@@ -404,9 +404,10 @@ CESN takes the context alone and drives the arm open loop: neighbouring contexts
 far-apart places, and the few that land within 1 cm (red) are isolated cells. Its policy starts
 at a = 0 (the base, the white dot) and explores with a fixed std of 0.1, 2.1 cm of context (the
 white circle), that falls to a sixth of it over the run: around it the reward has no slope toward
-the red cells, and the committed run's DARC reaches few of the 128 test targets. Even the red
-cells pay little: their paths are long, and the bonus c − γL = 100 − 100 L shrinks by 1 a
-centimetre of path (printed below; the research record's noise tube). Ours' CESN
+the red cells, and the committed run's DARC reaches none of the 128 test targets. Nor do all
+red cells pay: the bonus c − γL = 100 − 100 L falls by 1 a centimetre of path, and the red
+cells' paths run from a quarter of a metre to several metres (printed below; the research
+record's noise tube). Ours' CESN
 takes the feedback:
 the distance falls smoothly toward a basin next to the target, within the reach of its
 exploration from the CESN alone (c = target, std e^-1.5 of a 0.2 m offset, 4.5 cm). Ours' panel
