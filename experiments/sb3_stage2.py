@@ -18,9 +18,10 @@ from the project's folder:
 (torch: a CPU build, 2.13.0+cpu, where pip can find one; PyPI's Linux wheel is the CUDA one,
 gigabytes.) An optional argument EPISODES replaces the protocol's 20,000 (a quick check). It
 trains 2 learners x 2 seeds one run at a time, prints the rows, a markdown table and the
-comparison, and writes the rows to results/sweeps/sb3_stage2.jsonl. Measured (19,968 episodes,
-one shared 2-core machine): SB3 116/128 test and 104/128 held-out, 122 s per run; ppo_numpy
-115/128 and 110/128 (the committed run's, seed by seed), 68 s per run; about 7 minutes in all.
+comparison, and writes the rows to results/sweeps/sb3_stage2.jsonl. Measured at commit 29be339,
+before ppo_numpy took torch's Adam and CleanRL's clips (19,968 episodes, one shared 2-core
+machine): SB3 116/128 test and 104/128 held-out, 122 s per run; ppo_numpy 115/128 and 110/128
+(the run committed then, seed by seed), 68 s per run; about 7 minutes in all.
 
 ppo_numpy's settings (PROTOCOLS["ours"]["reach"]["darc"] over its CleanRL defaults) in SB3's:
   rollout_steps 256 over 64 envs    n_steps 4 (per env: 2 whole episodes of 2 decisions)
