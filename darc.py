@@ -36,7 +36,6 @@ reproduction, in experiments/ (protocols.py holds every setting of a run).
 import copy
 import hashlib
 import json
-import zipfile
 
 import numpy as np
 
@@ -272,23 +271,7 @@ class CESN:
 
     @classmethod
     def load(cls, path):
-        return cls.from_arrays(read_npz(path, "CESN.save"), path)
-
-
-def read_npz(path, writer):
-    """Every array of an .npz file, as a dict; a ValueError naming `writer` if it is none."""
-    try:
-        data = np.load(path, allow_pickle=False)
-        if not isinstance(data, np.lib.npyio.NpzFile):
-            raise ValueError("an .npy array, not an .npz archive")
-        with data:
-            return dict(data)
-    except (ValueError, EOFError, zipfile.BadZipFile) as e:
-        # NumPy takes a file that is no archive for a pickle, and says how to load that
-        why = "not an .npz archive" if "pickle" in str(e) else str(e)
-        raise ValueError(f"{path} is not a file written by {writer} ({why})") from None
-    except OSError as e:
-        raise ValueError(f"{path} is not a file written by {writer} ({e})") from None
+        return cls.from_arrays(ppo_numpy.read_npz(path, "CESN.save"), path)
 
 
 # ---------------------------------------------------------------------------------------
@@ -853,7 +836,7 @@ class Model:
 
 def load_model(path):
     """A Model from its file (Model.save), with its task, options, agent and CESN."""
-    data = read_npz(path, "Model.save")
+    data = ppo_numpy.read_npz(path, "Model.save")
     part = lambda prefix: {k[len(prefix):]: v for k, v in data.items() if k.startswith(prefix)}
     try:
         if str(data["format"]) != Model.FORMAT:

@@ -586,17 +586,23 @@ class PPO:
 
     @classmethod
     def load(cls, path):
-        try:
-            data = np.load(path, allow_pickle=False)
-            if not isinstance(data, np.lib.npyio.NpzFile):
-                raise ValueError("an .npy array, not an .npz archive")
-            with data:
-                arrays = dict(data)
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-            # NumPy takes a file that is no archive for a pickle, and says how to load that
-            why = "not an .npz archive" if "pickle" in str(e) else str(e)
-            raise ValueError(f"{path} is not a file written by PPO.save ({why})") from None
-        return cls.from_arrays(arrays, path)
+        return cls.from_arrays(read_npz(path, "PPO.save"), path)
+
+
+def read_npz(path, writer):
+    """Every array of an .npz file, as a dict; a ValueError naming `writer` if it is none."""
+    try:
+        data = np.load(path, allow_pickle=False)
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise ValueError("an .npy array, not an .npz archive")
+        with data:
+            return dict(data)
+    except (ValueError, EOFError, zipfile.BadZipFile) as e:
+        # NumPy takes a file that is no archive for a pickle, and says how to load that
+        why = "not an .npz archive" if "pickle" in str(e) else str(e)
+        raise ValueError(f"{path} is not a file written by {writer} ({why})") from None
+    except OSError as e:
+        raise ValueError(f"{path} is not a file written by {writer} ({e})") from None
 
 
 # ---------------------------------------------------------------------------------------

@@ -23,7 +23,7 @@ import ppo_numpy  # noqa: E402
 
 def old_cesn(path):
     """A "darc.CESN/2" file: its configuration regenerates the weights, the rest is stored."""
-    data = darc.read_npz(path, "CESN.save")
+    data = ppo_numpy.read_npz(path, "CESN.save")
     if str(data["format"]) != "darc.CESN/2":
         return None
     cesn = darc.CESN(**json.loads(str(data["config"])))
