@@ -5,7 +5,7 @@ Robot Skill Synthesis". This file is the method, top to bottom: the CESN (Eq. 1-
 the three tasks and their rewards (Eq. 5, Table 3), the vector env that stage 2 trains in,
 evaluation beside the PD controller, stage 2's training, and a search over held contexts that
 bounds what stage 2 can get from a CESN. The arm is reacher2d.py, the PPO ppo_numpy.py; with
-those two beside it this file runs on its own (about 12 s on a 2-core machine):
+those two beside it this file runs on its own (10-13 s on a 2-core machine):
 
     import os, platform
     # Before NumPy loads, since it reads these then. PPO turns last-bit differences into other

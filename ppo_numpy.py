@@ -5,6 +5,10 @@ Single file, imports only numpy, so it can be copied alone into another project.
     agent = PPO(obs_dim, act_dim, seed=0)
     history = agent.learn(env, total_steps=100_000)   # Gymnasium-style env, list or vector env
     action = agent.act(obs)                           # mean action, clipped to [-1, 1]
+    # or one gradient step by hand, on a minibatch of a rollout (obs normalised):
+    loss, stats = agent.loss_and_grad(obs, act, old_logp, adv, ret)
+    grads = agent.gradients()                         # {"actor", "log_std", "critic"}
+    agent.apply_gradients()                           # clip the norm, then Adam
 
 The algorithm is Schulman et al. (2017), in three readings chosen by flags of PPO:
   CleanRL's (the defaults): orthogonal initialisation, a learned state-independent log std
@@ -401,6 +405,26 @@ class PPO:
                  "clip_frac": float(np.mean(np.abs(ratio - 1) > self.clip))}
         return loss, stats
 
+    def gradients(self):
+        """Copies of the gradients the last loss_and_grad left: {"actor": the actor's flat
+        parameter vector's, "log_std": the log std's, "critic": the critic's}."""
+        return {"actor": self.actor.grad.copy(), "log_std": self.log_std_grad.copy(),
+                "critic": self.critic.grad.copy()}
+
+    def apply_gradients(self, policy=True):
+        """One optimiser step on the gradients the last loss_and_grad left, as update takes it:
+        with max_grad_norm, the norm of every gradient stepped clipped together first (CleanRL's
+        clip_grad_norm_, in place), then Adam on the actor (and a learned log std) unless policy
+        is False, and Adam on the critic. (Once Spinning Up's target_kl stops the policy's
+        steps, which clips none, the critic's alone are clipped.)"""
+        actor_grads = [self.actor.grad] + [self.log_std_grad] * (self.fixed_std is None)
+        stepped = [self.critic.grad] + actor_grads * policy
+        if self.max_grad_norm is not None:
+            clip_grad_norm(stepped, self.max_grad_norm)
+        if policy:
+            self.actor_opt.step(actor_grads)
+        self.critic_opt.step([self.critic.grad])
+
     def update(self, obs, act, logp, adv, ret):
         """epochs passes of minibatch gradient steps over one rollout (flattened arrays), each
         pass in a new random order; a full batch (minibatch_size >= the rollout) keeps the
@@ -408,7 +432,6 @@ class PPO:
         target_kl the policy's steps stop, as Spinning Up's do, at the first minibatch whose
         approximate KL passes 1.5 target_kl; the critic's go on."""
         n, stats, policy_steps, stopped = len(obs), [], 0, False
-        actor_grads = [self.actor.grad] + [self.log_std_grad] * (self.fixed_std is None)
         obs = np.asarray(obs, self.actor.dtype)     # once, not at every forward pass
         for _ in range(self.epochs):
             if self.minibatch_size >= n:    # a shuffle would change only the rounding
@@ -426,15 +449,8 @@ class PPO:
                                              "steps; training stopped")
                 stopped = stopped or (self.target_kl is not None
                                       and s["sample_kl"] > 1.5 * self.target_kl)
-                # CleanRL clips the norm of every gradient together; once the policy's steps
-                # stopped (Spinning Up's target_kl, which clips none), the critic's alone.
-                stepped = [self.critic.grad] + actor_grads * (not stopped)
-                if self.max_grad_norm is not None:
-                    clip_grad_norm(stepped, self.max_grad_norm)
-                if not stopped:
-                    self.actor_opt.step(actor_grads)
-                    policy_steps += 1
-                self.critic_opt.step([self.critic.grad])
+                self.apply_gradients(policy=not stopped)
+                policy_steps += not stopped
                 stats.append(s)
         if not all(np.all(np.isfinite(p)) for p in (self.actor.params, self.critic.params,
                                                     self.log_std)):

@@ -1,7 +1,7 @@
-"""Tests for darc-numpy: `python test_darc.py` (about a minute), `python test_darc.py --slow`
-adds the end-to-end runs (the command line, both protocols, the notebook, the committed
-reaching run repeated bit for bit). `pytest test_darc.py` works too (DARC_SLOW_TESTS=1 for
-the slow ones)."""
+"""Tests for darc-numpy: `python test_darc.py` (45-70 s on a 2-core machine); `python
+test_darc.py --slow` adds the end-to-end runs (the command line, both protocols, the notebook,
+the committed reaching run repeated bit for bit; 7-11 min in all). `pytest test_darc.py` works
+too (DARC_SLOW_TESTS=1 for the slow ones)."""
 import os
 
 # One BLAS thread: the tests' matrices are small, and a thread per core in every process
@@ -10,6 +10,7 @@ for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_name, "1")
 
 import json  # noqa: E402  (after the BLAS threads)
+import re  # noqa: E402
 import shutil  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -1604,6 +1605,94 @@ def test_the_command_refuses_what_a_protocol_lacks_before_anything_runs(tmp_path
             reproduce.main(["--quick", *bad, "--out", str(tmp_path / "refused")])
         assert stop.value.code != 0 and says in capsys.readouterr().err, bad
         assert not (tmp_path / "refused").exists()
+
+
+def test_the_readmes_figures_are_the_committed_runs_and_settings():
+    import inspect
+    from experiments import protocols, readme_tables
+    readme = open(os.path.join(HERE, "README.md")).read()
+    # The results tables, as readme_tables prints them from results/ and results/paper/.
+    assert readme_tables.readme_tables() in readme
+    rows = lambda path: [json.loads(line) for line in open(os.path.join(HERE, path))]
+    with open(os.path.join(HERE, "results", "paper", "summary.json")) as f:
+        paper_run = json.load(f)
+    darc_ = [paper_run[task]["darc"] for task in ("reach", "obstacle")]
+    assert ("reaches few targets ({0[success]}/{0[n]}, {1[success]}/{1[n]})".format(*darc_)
+            in readme)
+    fair = rows("results/sweeps/fair_baseline.jsonl")
+    total = lambda config: sum(r["test"] for r in fair if r["config"] == config)
+    assert f"(reaching: {total('ppo')}/128, without {total('ppo_no_time_left')}/128)" in readme
+    ours = [r for r in rows("results/sweeps/mujoco_check.jsonl") if r["protocol"] == "ours"]
+    lost = max(r["pymunk"]["success"] - r["mujoco"]["success"] for r in ours if "n" in r["pymunk"])
+    mm = max(abs(r["pymunk"]["mm"] - r["mujoco"]["mm"]) for r in ours if "mm" in r["pymunk"])
+    assert f"ours loses at most {('no', 'one', 'two')[lost]} target, {mm:.1f} mm" in readme
+    # The differences table against experiments/appendix_table.py's committed output.
+    appendix = open(os.path.join(HERE, "results", "sweeps", "appendix_table.md")).read()
+    cell = lambda name: re.findall(r"\[(-?[\d.]+), (-?[\d.]+)\], ±([\d.]+)",
+                                   appendix.split(f"| {name} |")[1].split("\n")[0])
+    (q2_lo, q2_hi, q2_noise), paper_q2 = cell("q2 (rad)")[1], cell("q2 (rad)")[2]
+    assert f"q2 in [{q2_lo}, {q2_hi}], q̇1 ≤ {cell('q̇1 (rad/s)')[1][1]}" in readme
+    assert f"± 5 % is ± {q2_noise} rad, not ± {paper_q2[2]}" in readme
+    paper_q1dot = cell("q̇1 (rad/s)")[2]
+    assert (f"q2 in [{paper_q2[0]}, {float(paper_q2[1]):.1f}] rad, q̇1 ≤ {paper_q1dot[1]} rad/s"
+            in readme)
+    box = re.search(r"obstacle: .* x (-[\d.]+) to ([\d.]+)", appendix).groups()
+    assert f"becomes [−{-float(box[0]):.1f}, {float(box[1]):.1f}]" in readme
+    assert "Adopted for the paper protocol: no, stage 1 is worse" in appendix
+    today, pick = re.search(r"\| reach \| (\d+), \d+ \| (\d+), \d+ \|", appendix).groups()
+    assert re.search(r"\| \(-30, 57\) \| 1.41 \|", appendix)       # the rule's pick
+    assert (f"the Appendix-closest, (−30°, 57°), cuts stage 1 (reaching {today} → {pick} of "
+            f"{2 * len(darc.training_targets()[0])} reproduced)" in readme)
+    assert "(−90°, 90°)" in readme and np.allclose(np.degrees(r2d.HOME_Q), (-90, 90))
+    assert f"set-point at {r2d.REF_SPEED:.0f} rad/s (8 fails)" in readme
+    assert re.search(r"\n\| \(-30, 57\) \| [\d.]+ \| [\d.]+ \| 1.41 \| - \|", appendix)  # 8 fails
+    # The settings, against protocols.py and darc.py.
+    reach = darc.TASKS["reach"]
+    assert f"bonus {reach['bonus']:.0f} − {reach['gamma_L']:.0f} L" in readme
+    std_cm = protocols.PAPER_STD * darc.ARM_REACH * 100
+    assert f"a fixed std of {protocols.PAPER_STD} ({std_cm:.0f} cm" in readme
+    assert (f"{len(darc.training_targets()[0])} ({len(darc.training_targets(darc.OBSTACLE)[0])}) "
+            "demonstrated, 64 test" in readme)
+    paper, mine = protocols.PROTOCOLS["paper"], protocols.PROTOCOLS["ours"]
+    cesn = lambda p, task, key: p[task]["cesn"][key]
+    assert (f"{cesn(paper, 'obstacle', 'n_reservoir')} units, leak "
+            f"{cesn(paper, 'obstacle', 'leak')}"
+            f" (reaching: {cesn(paper, 'reach', 'n_reservoir')}, leak "
+            f"{cesn(paper, 'reach', 'leak')}, ridge {cesn(paper, 'reach', 'ridge'):.0e}"
+            .replace("e-06", "e-6") in readme)
+    assert (f"{cesn(mine, 'reach', 'n_reservoir')} units, leak {cesn(mine, 'reach', 'leak'):.0f}, "
+            f"ridge {cesn(mine, 'reach', 'ridge'):.0f} (obstacle {cesn(mine, 'obstacle', 'ridge')})"
+            in readme)
+    assert cesn(paper, "circle", "ridge") == cesn(paper, "obstacle", "ridge")
+    assert f"its demonstrations, ridge {cesn(mine, 'circle', 'ridge'):.0f}" in readme
+    std = protocols.paper_ppo(1000)
+    assert (f"{protocols.PAPER_PPO['hidden'][0]} units (64: over 3 hours), a fixed std "
+            f"{std['fixed_std']} falling to {std['std_decay'][2]:.3f}" in readme)
+    assert protocols.CIRCLE_ROLLOUT["rollout_steps"] == 33 * 60
+    assert "(circle: 33 envs × 60)" in readme
+    assert paper["circle"]["darc"]["num_envs"] == 33
+    k = lambda p, model: " / ".join(f"{p[t][model]['episodes'] // 1000}k" for t in darc.TASKS)
+    assert f"{k(paper, 'darc')}, PPO {k(paper, 'ppo')}" in readme
+    assert f"| {k(mine, 'darc')} |" in readme
+    assert k(mine, "darc") == k(mine, "ppo")
+    circle = darc.TASKS["circle"]
+    assert (f"centre ({circle['center'][0] * 100:.0f}, {circle['center'][1] * 100:.0f}) cm, radius "
+            f"{circle['radius'] * 100:.0f} cm" in readme)
+    fit = inspect.signature(darc.CESN.fit).parameters
+    assert fit["copies"].default == 10 and fit["noise"].default == 0.05
+    assert "10 noisy copies of each demonstration (feedback ± 5 % of its range)" in readme
+    assert len(readme) <= 10_000
+
+
+@slow
+def test_the_appendix_table_as_committed():
+    # experiments/appendix_table.py's table, as results/sweeps/appendix_table.md holds it (its
+    # --rule part takes minutes: the committed file keeps that run's output).
+    run = subprocess.run([sys.executable, "experiments/appendix_table.py"], cwd=HERE,
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    committed = open(os.path.join(HERE, "results", "sweeps", "appendix_table.md")).read()
+    assert committed.startswith(run.stdout)
 
 
 @slow

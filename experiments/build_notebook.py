@@ -9,8 +9,9 @@ code = lambda s: cells.append(nbformat.v4.new_code_cell(s.strip("\n")))
 md(r'''
 # DARC in NumPy: a walk-through
 
-**DARC** (Dynamic Adaptive Reservoir Computing; Koulaeizadeh & Oztop, *Modulating Reservoir Dynamics
-via Reinforcement Learning for Efficient Robot Skill Synthesis*) learns a skill in two stages:
+**DARC** (Dynamic Adaptive Reservoir Computing; Koulaeizadeh & Oztop, [*Modulating Reservoir Dynamics
+via Reinforcement Learning for Efficient Robot Skill Synthesis*](https://arxiv.org/abs/2411.10991),
+arXiv 2411.10991) learns a skill in two stages:
 
 1. **Stage 1: learning from demonstration.** A *Context-based Echo State Network* (CESN), a fixed
    random recurrent network whose linear readout is fitted by ridge regression, learns to drive a
@@ -22,9 +23,10 @@ via Reinforcement Learning for Efficient Robot Skill Synthesis*) learns a skill 
 Every step below runs the project's own code: `reacher2d.py` (the arm), `ppo_numpy.py` (PPO),
 `darc.py` (the method) and `experiments/` (the reproduction). Bar section 8, nothing is trained
 here: the tables, curves and trajectories come from the committed runs (`results/` for `python
-darc.py`, `results/paper/` for `python darc.py --protocol paper`). `python darc.py --quick` trains
-all three tasks in 76 s on a 2-core Xeon; "Run all" here takes about a minute, most of it
-section 8, which trains DARC on a new task.
+darc.py`, `results/paper/` for `python darc.py --protocol paper`). On a 2-core AMD EPYC,
+`python darc.py --quick` trains all three tasks in 75-95 s, and "Run all" here takes 45-60 s,
+most of it section 8, which trains DARC on a new task. The README's "Words" explains the
+project's terms (held-out targets, the search, relabelled augmentation, readings of PPO).
 ''')
 code(r'''
 import os
@@ -201,29 +203,13 @@ plt.show()
 md(r'''
 ## 4. Stage 2: PPO chooses the context
 
-`darc.TaskEnv` holds a batch of arms and the frozen CESN. Its observation is the paper's state
-[cos q, sin q, q, q̇, p_target, p_tip]; every `k` steps (reaching 25, the obstacle task and the
-circle 5) the agent's action a ∈ [-1, 1]² sets the CESN's context, held for the next k steps,
-and the reward is the paper's Eq. 5 summed over them, α r_d + β r_s (+ r_o in collision), plus
-the bonus c − γL on success at the last step.
-
-**The paper's method** (`--protocol paper`): the action *is* the context, c = 0.21 m · a, on a box
-that holds every target the arm can reach (`action="context"`; a = target / 0.21 m is the CESN
-alone); each episode's target is drawn uniformly from the 64 test targets; PPO runs with the
-paper's settings completed by PPO-PyTorch, the reference its text matches (`PAPER_PPO` in
-`experiments/protocols.py`: 2,000 transitions per update, 100 full-batch epochs, Adam 1e-3 / 1e-4,
-a fixed std on PPO-PyTorch's schedule, scaled to the run). The paper does not state its PPO's
-exploration: the std, DARC's and PPO on torques' alike, starts at 0.1 (`PAPER_STD`), the largest
-of 0.6, 0.3, 0.1 and 0.05 at which the best held contexts, replayed with that noise, still earn
-more reward than a = 0 on the obstacle task (the noise tube in the research record; on reaching
-no std does so beyond the noise), and falls to a sixth of that over the run.
-
-**The project's changes** (`ours`, each measured in the research record): the action *changes* an
-offset from the target, o ← clip(o + d·a, -1, 1) from o = 0 and c = target + 0.2 m · o
-(`action="increment"`, d = 1 for reaching; on the circle the action is the offset itself,
-`action="offset"`), so a = 0 is the CESN alone; the offset so far and the share of the episode
-left join the observation; the targets not yet solved are drawn more often
-(`focus` 0.9 for reaching's DARC); PPO runs with CleanRL-style settings.
+`darc.TaskEnv` is the paper's MDP: a batch of arms that the frozen CESN drives, seen through the
+state [cos q, sin q, q, q̇, p_target, p_tip]; every `k` steps (reaching 25, the other tasks 5)
+the agent's action a ∈ [-1, 1]² sets the CESN's context for the next k steps, and the reward is
+Eq. 5 summed over them. In the paper's method the action *is* the context, c = 0.21 m · a, so an
+untrained policy (a = 0) starts at the arm's base; in ours it moves an offset from the target,
+c = target + 0.2 m · o, so a = 0 is the CESN alone. Every other setting of both is in
+`experiments/protocols.py`, and the README's differences table lists them beside the paper's.
 ''')
 md(r'''
 ### One episode by hand
@@ -272,8 +258,9 @@ on the clipped objective
 $$L^{CLIP} = -\,\mathrm{mean}\big(\min(\rho A,\ \mathrm{clip}(\rho, 1-\epsilon, 1+\epsilon) A)\big),\qquad \rho = \pi(a|s) / \pi_{old}(a|s).$$
 
 Here, with ours' reaching settings: one decision of 64 episodes, its log-probabilities and
-advantages by hand, the objective checked against `PPO.loss_and_grad`, one Adam step on the log
-std by hand checked against `ppo_numpy.Adam`, and the objective again, now with ρ ≠ 1.
+advantages by hand, the objective checked against `PPO.loss_and_grad`, the log std's gradient
+by hand against `PPO.gradients`, one optimiser step (`PPO.apply_gradients`: the gradient's norm
+clipped at 0.5, then Adam) by hand, and the objective again, now with ρ ≠ 1.
 ''')
 code(r'''
 agent = ppo_numpy.PPO(ours_env.obs_dim, 2, seed=0, **PROTOCOLS["ours"]["reach"]["darc"]["ppo_kw"])
@@ -285,9 +272,10 @@ mu, std = agent.mean(x)[0], np.exp(agent.log_std)
 eps = np.random.default_rng(0).standard_normal(mu.shape)
 act = mu + std * eps                           # the Gaussian policy's sample
 _, reward, _, _, _ = env.step(np.clip(act, -1, 1))
-logp_old = np.sum(-0.5 * eps ** 2 - agent.log_std - 0.5 * np.log(2 * np.pi), axis=1)
+log_prob = lambda z, log_std: np.sum(-0.5 * z ** 2 - log_std - 0.5 * np.log(2 * np.pi), axis=1)
+logp_old = log_prob(eps, agent.log_std)
 adv = reward - agent.value(obs)                # a one-step advantage, r - V(s) ...
-adv = (adv - adv.mean()) / (adv.std() + 1e-8) # ... normalised as PPO.update does
+adv = (adv - adv.mean()) / (adv.std(ddof=1) + 1e-8)   # ... normalised as PPO.update does
 ret = reward
 
 def clipped_objective(logp_new):
@@ -295,22 +283,27 @@ def clipped_objective(logp_new):
     return -np.mean(np.minimum(rho * adv, np.clip(rho, 1 - agent.clip, 1 + agent.clip) * adv)), rho
 
 z = (act - agent.mean(x)[0]) / np.exp(agent.log_std)
-by_hand, rho = clipped_objective(np.sum(-0.5 * z ** 2 - agent.log_std - 0.5 * np.log(2 * np.pi), axis=1))
+by_hand, rho = clipped_objective(log_prob(z, agent.log_std))
 _, stats = agent.loss_and_grad(x, act, logp_old, adv, ret)
 print(f"before the step: L_CLIP {by_hand:.3e} by hand, {stats['pg_loss']:.3e} in ppo_numpy (rho = 1)")
 assert np.isclose(by_hand, stats["pg_loss"]) and np.allclose(rho, 1)
 # dL/dlog_std by hand: at rho = 1 the loss is -mean(rho A) and dlog pi/dlog_std = z^2 - 1.
+g = agent.gradients()
 grad = -np.mean(adv[:, None] * (z ** 2 - 1), axis=0) - agent.ent_coef
-assert np.allclose(grad, agent.log_std_grad)
-# Adam's first step is lr * m_hat / (sqrt(v_hat) + eps) with m_hat = g, v_hat = g^2.
-expected = agent.log_std - agent.lr_actor * grad / (np.abs(grad) + agent.actor_opt.eps)
-agent.actor_opt.step([np.zeros_like(agent.actor.params), grad])    # the log std only
+assert np.allclose(grad, g["log_std"])
+# The step: every gradient scaled so that their norm is at most max_grad_norm, then Adam, whose
+# first step is lr * m_hat / (sqrt(v_hat) + eps) with m_hat = g, v_hat = g^2.
+norm = np.sqrt(sum(np.sum(v ** 2) for v in g.values()))
+scaled = grad * min(1.0, agent.max_grad_norm / (norm + 1e-6))
+expected = agent.log_std - agent.lr_actor * scaled / (np.abs(scaled) + agent.adam_eps)
+agent.apply_gradients()
 assert np.allclose(agent.log_std, expected)
 z = (act - agent.mean(x)[0]) / np.exp(agent.log_std)
-after, rho = clipped_objective(np.sum(-0.5 * z ** 2 - agent.log_std - 0.5 * np.log(2 * np.pi), axis=1))
+after, rho = clipped_objective(log_prob(z, agent.log_std))
 _, stats = agent.loss_and_grad(x, act, logp_old, adv, ret)
-print(f"after one step on the log std {np.round(expected, 4)}: L_CLIP {after:.3e} by hand, "
-      f"{stats['pg_loss']:.3e} in ppo_numpy; rho from {rho.min():.4f} to {rho.max():.4f}")
+print(f"gradient norm {norm:.3f}; after one step the log std is {np.round(expected, 4)}: "
+      f"L_CLIP {after:.3e} by hand, {stats['pg_loss']:.3e} in ppo_numpy; rho from "
+      f"{rho.min():.4f} to {rho.max():.4f}")
 assert np.isclose(after, stats["pg_loss"]) and after < by_hand
 ''')
 md(r'''
@@ -365,8 +358,12 @@ md(r'''
 
 Ours' seed-0 models on three test targets per task (for the obstacle task the first three past
 the obstacle), and on the circle's moving target: the PD controller, the CESN alone, DARC and PPO
-on torques. The obstacle is grey; the circle's target runs counter-clockwise. Below, the committed
-run's animation of the obstacle task: DARC's circle is the context it sets.
+on torques. The obstacle is grey; the circle's target runs counter-clockwise. On the obstacle
+task the CESN alone wanders round the whole workspace for one target, 20 cm out, near the arm's
+full reach: it overshoots, its elbow leaves the range of angles the demonstrations covered
+(printed below), and from there the feedback it is fed is unlike anything its readout was fitted
+on, so its torques no longer bring the arm back. DARC, steering the same CESN, reaches all three. Below, the committed run's animation of the obstacle task: DARC's circle is
+the context it sets.
 ''')
 code(r'''
 fig, axes = plt.subplots(3, 4, figsize=(11, 8.4), layout="constrained")
@@ -390,29 +387,30 @@ for row, task in zip(axes, darc.TASKS):
                  else f"{darc.successes(r)}/{len(goals)} within 1 cm")
         ax.set_title(f"{task}, {name}: {score}", fontsize=9)
         ax.set_xticks([]); ax.set_yticks([])
+        if task == "obstacle" and name == "cesn":
+            wander = r
 plt.show()
+# The CESN alone around the obstacle: its elbow angle q2 against the demonstrations' range.
+shown = np.concatenate([d["feedback"][:, 1] for d in r2d.collect_demonstrations(
+    darc.training_targets(darc.OBSTACLE)[0], darc.TASKS["obstacle"]["demo_steps"], darc.OBSTACLE)])
+for i, q in enumerate(wander["q"]):
+    print(f"obstacle target {i}: the CESN alone's q2 from {q[:, 1].min():.2f} to {q[:, 1].max():.2f} "
+          f"rad (demonstrations: {shown.min():.2f} to {shown.max():.2f}), q1 over "
+          f"{np.ptp(q[:, 0]) / (2 * np.pi):.1f} turns, {wander['final_distance'][i] * 1000:.0f} mm "
+          "from the target at the end")
 display(Image(filename="results/obstacle.gif"))
 ''')
 md(r'''
 ## 6. Why the paper protocol's DARC does not learn to reach here
 
-On Reacher's joints the paper's method as written gives DARC 0/128 on reaching (15/256 around the
-obstacle, where the CESN alone gets 53/256). The picture shows
-the landscape its policy searches: the final distance to one test target for every context held
-through the episode, over each protocol's action box, with seed 0's committed CESN. The paper's
-CESN takes the context alone and drives the arm open loop: neighbouring contexts send the arm to
-far-apart places, and the few that land within 1 cm (red) are isolated cells. Its policy starts
-at a = 0 (the base, the white dot) and explores with a fixed std of 0.1, 2.1 cm of context (the
-white circle), that falls to a sixth of it over the run: around it the reward has no slope toward
-the red cells, and the committed run's DARC reaches none of the 128 test targets. Nor do all
-red cells pay: the bonus c − γL = 100 − 100 L falls by 1 a centimetre of path, and the red
-cells' paths run from a quarter of a metre to several metres (printed below; the research
-record's noise tube). Ours' CESN
-takes the feedback:
-the distance falls smoothly toward a basin next to the target, within the reach of its
-exploration from the CESN alone (c = target, std e^-1.5 of a 0.2 m offset, 4.5 cm). Ours' panel
-holds an offset from the target, c = target + 0.2 m · o, the contexts through which its
-increments move.
+Each panel holds every context kept fixed through one reaching episode, over the protocol's
+action box, coloured by how far from the test target (×) the CESN alone ends; red outlines the
+contexts that end within 1 cm, the white dot is where the untrained policy starts and the white
+circle how far it explores (seed 0's committed CESNs). The paper's CESN sees the context alone,
+so neighbouring contexts send the arm to far-apart places: its few red cells are isolated, far
+from the start, and pay little even when found, as their paths are long (the bonus
+100 − 100 L loses 1 a centimetre). Ours' CESN also sees the arm's joints: the distance falls
+smoothly into a basin next to the target, within the reach of its exploration.
 ''')
 code(r'''
 goal, n = sets["test"][3], 31
@@ -445,6 +443,11 @@ plt.show()
 std = summaries["paper"]["reach"]["darc"]["history"][0]["std"]
 print(f"the paper protocol's DARC, seed 0: policy std {std[0]:.3f} at its first update, "
       f"{std[-1]:.3f} at its last ({len(std)} updates); its red cells: {paths}")
+paper = summaries["paper"]
+print("the paper protocol's committed runs: DARC " + ", ".join(
+    f"{paper[t]['darc']['success']}/{paper[t]['darc']['n']} on {t}" for t in ("reach", "obstacle"))
+    + f" (the CESN alone {paper['obstacle']['cesn']['success']}/{paper['obstacle']['cesn']['n']} "
+    "around the obstacle)")
 ''')
 md(r'''
 ## 7. Your own target

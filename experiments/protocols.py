@@ -151,7 +151,7 @@ TRAINED = ("darc", "ppo", "ppo_k1")
 ON_REQUEST = ("ppo_k1",)     # trained only when --models names it
 # The paper's results, printed beside ours.
 PAPER_RESULTS = {
-    "reach": {"cesn": "2/128 (2 %)", "darc": "77/128 (60 %)", "ppo": "15/128 (12 %)"},
-    "obstacle": {"cesn": "0/256 (0 %)", "darc": "256/256 (100 %)", "ppo": "171/256 (67 %)"},
+    "reach": {"cesn": "2/128", "darc": "77/128", "ppo": "15/128"},
+    "obstacle": {"cesn": "0/256", "darc": "256/256", "ppo": "171/256"},
     "circle": {"pd": "ground truth", "cesn": "worst", "darc": "close to PD", "ppo": "worse"},
 }

@@ -1,6 +1,6 @@
 """The README's results tables: per task, the paper's figures beside each protocol's committed
-run (results/summary.json and results/paper/summary.json), and the tight search bound of
-results/sweeps/search_bound*.jsonl (experiments/search_bound.py) as a row "tight", from the
+run (results/summary.json and results/paper/summary.json); then, for the record, the tight
+search bound of results/sweeps/search_bound*.jsonl (experiments/search_bound.py), from the
 searches on each protocol's own CESN and joints.
 
     python experiments/readme_tables.py"""
@@ -10,7 +10,7 @@ import os
 import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from experiments import reproduce, search_bound  # noqa: E402  (the project's root, one up)
+from experiments import search_bound  # noqa: E402  (the project's root, one up)
 from experiments.protocols import PAPER_RESULTS, PROTOCOLS  # noqa: E402
 
 import darc  # noqa: E402
@@ -18,27 +18,56 @@ import darc  # noqa: E402
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 
 
-def comparison_table(task, summaries):
-    """A markdown table of a task beside the paper's figures: one row per model, one column per
-    protocol (summaries maps a protocol's name to its summary.json entry for the task). A cell
-    is the test success (held-out in brackets) or the circle's tracking error."""
+# The README's rows: the PD controller only where the paper names it (the circle's ground
+# truth); every test target reaches the paper's 1 cm under PD on the other two tasks.
+README_MODELS = {"reach": ("cesn", "darc", "ppo", "search"),
+                 "obstacle": ("cesn", "darc", "ppo", "search"),
+                 "circle": ("pd", "cesn", "darc", "ppo")}
+HEADINGS = {"reach": "**Reaching** (50 steps, k = 25), within 1 cm (held-out)",
+            "obstacle": "**Around the obstacle** (100 steps, k = 5), within 1 cm (held-out), "
+                        "steps in the obstacle",
+            "circle": "**Circle** (300 steps, k = 5), mean radial error ± SEM over seeds"}
+
+
+def comparison_table(task, summaries, models=None):
+    """A markdown table of a task beside the paper's figures: one row per model (default: the
+    README's), one column per protocol (summaries maps a protocol's name to its summary.json
+    entry for the task). A cell is the test successes, the held-out ones in brackets and, with
+    an obstacle, the collision steps; or the circle's tracking error."""
+    obstacle = darc.TASKS[task]["obstacle"] is not None and task != "circle"
+
     def cell(s):
         if s is None:
             return "-"
         if task == "circle":
-            return f"{s['tracking_error_mean'] * 1000:.2f} ± {s['tracking_error_sem'] * 1000:.2f} mm"
-        held = f" ({s['heldout_success']}/{s['heldout_n']})" if "heldout_n" in s else ""
+            if s["tracking_error_sem"] == 0:      # one number: the PD controller
+                return f"{s['tracking_error_mean'] * 1000:.2f} mm"
+            mean, sem = s["tracking_error_mean"] * 1000, s["tracking_error_sem"] * 1000
+            return f"{mean:.2f} ± {sem:.2f} mm"
+        held = f" ({s['heldout_success']})" if "heldout_n" in s else ""
         steps = s["collision_steps"]
-        hits = f", {steps} collision step{'s' * (steps != 1)}" if steps else ""
+        hits = f", {steps} step{'s' * (steps != 1)}" if obstacle else ""
         return f"{s['success']}/{s['n']}{held}{hits}"
     names = list(summaries)
-    rows = ["| model | the paper | " + " | ".join(f"`--protocol {p}`" for p in names) + " |",
+    rows = ["| model | the paper | " + " | ".join(
+                "ours" if p == "ours" else f"`--protocol {p}`" for p in names) + " |",
             "|" + " --- |" * (2 + len(names))]
-    for model in reproduce.MODELS + ("tight",):
+    for model in models or README_MODELS[task]:
         if any(model in summaries[p] for p in names):
             rows.append(f"| {model} | {PAPER_RESULTS[task].get(model, '-')} | "
                         + " | ".join(cell(summaries[p].get(model)) for p in names) + " |")
     return "\n".join(rows)
+
+
+def readme_tables(root=ROOT):
+    """The README's results tables, each under its heading, from the committed runs."""
+    summaries = {}
+    for protocol, path in (("paper", "results/paper"), ("ours", "results")):
+        with open(os.path.join(root, path, "summary.json")) as f:
+            summaries[protocol] = json.load(f)
+    return "\n\n".join(f"{HEADINGS[task]}:\n\n"
+                         + comparison_table(task, {p: s[task] for p, s in summaries.items()})
+                         for task in darc.TASKS)
 
 
 TIGHT = {"reach": (2, 32, 20), "obstacle": (10, 32, 20)}   # phases, population, iterations
@@ -61,18 +90,14 @@ def tight_bound(rows, protocol, task):
 
 
 if __name__ == "__main__":
-    summaries = {}
-    for protocol, path in (("paper", "results/paper"), ("ours", "results")):
-        with open(os.path.join(ROOT, path, "summary.json")) as f:
-            summaries[protocol] = json.load(f)
+    print(readme_tables())
+    # The tight search (experiments/search_bound.py), for the record: its rows beside the runs.
     bounds = [json.loads(line) for log in glob.glob(os.path.join(ROOT, "results", "sweeps",
                                                                   "search_bound*.jsonl"))
               for line in open(log)]
-    for protocol, summary in summaries.items():
+    for protocol in PROTOCOLS:
         for task in TIGHT:
             tight = tight_bound(bounds, protocol, task)
-            if tight is not None and task in summary:
-                summary[task]["tight"] = tight
-    for task in darc.TASKS:
-        print(f"\n### {task}\n")
-        print(comparison_table(task, {p: s[task] for p, s in summaries.items() if task in s}))
+            if tight is not None:
+                print(f"\ntight search, {protocol}, {task}: {tight['success']}/{tight['n']} "
+                      f"({tight['heldout_success']}/{tight['heldout_n']} held-out)")
