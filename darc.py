@@ -2,9 +2,9 @@
 
 Koulaeizadeh and Oztop, "Modulating Reservoir Dynamics via Reinforcement Learning for Efficient
 Robot Skill Synthesis". This file is the method, top to bottom: the CESN (Eq. 1-4, Appendix A),
-the three tasks and their rewards (Eq. 5, Table 3), the vector env that stage 2 trains in,
+the three tasks and their rewards (Eq. 5, Table 1), the vector env that stage 2 trains in,
 evaluation beside the PD controller, stage 2's training, and a search over held contexts that
-bounds what stage 2 can get from a CESN. The arm is reacher2d.py, the PPO ppo_numpy.py; with
+measures what a few fixed contexts get from a CESN. The arm is reacher2d.py, the PPO ppo_numpy.py; with
 those two beside it this file runs on its own (10-13 s on a 2-core machine):
 
     import os, platform
@@ -275,12 +275,12 @@ class CESN:
 
 
 # ---------------------------------------------------------------------------------------
-# Stage 2's tasks (paper Sections 4-5, rewards of Eq. 5 and Table 3)
+# Stage 2's tasks (paper Sections 4-5, rewards of Eq. 5 and Table 1)
 # ---------------------------------------------------------------------------------------
 OBSTACLE = r2d.Obstacle((0.15, 0.05), 0.02)
 # A task is a dict of these fields (task_spec checks one):
 #   steps, k          control steps per episode T, and the decision period k
-#   alpha_d, beta_s   the running reward's weights (Eq. 5, Table 3)
+#   alpha_d, beta_s   the running reward's weights (Eq. 5, Table 1)
 #   bonus, gamma_L    reaching's terminal reward, bonus - gamma_L L on success (the paper names
 #                     the bonus c, the letter the context has here)
 #   eta_p, center, radius
@@ -422,7 +422,7 @@ def terminal_reward(task, final_distance, path_length, mean_error):
 
 
 # ---------------------------------------------------------------------------------------
-# Target sets (paper Fig. 6a) and stage 1 for each task
+# Target sets (paper Fig. 2a) and stage 1 for each task
 # ---------------------------------------------------------------------------------------
 DEMO_REGION = ((0.08, 0.18), (-20.0, 110.0))   # radius (m), angle (deg): demonstrated + margin
 
@@ -850,7 +850,7 @@ def load_model(path):
 
 
 # ---------------------------------------------------------------------------------------
-# The search: a bound from held contexts per goal (no policy)
+# The search: what held contexts get from a CESN, per goal (no policy)
 # ---------------------------------------------------------------------------------------
 def open_loop(plan):
     """A policy that plays plan[:, d] at its d-th call: one fixed action sequence per episode."""
@@ -864,8 +864,9 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
     for an equal share of the episode's decisions, or for `hold` decisions, a = 0 after them),
     scored by the final distance (circle: the mean tracking error) plus 1 m per collision step.
 
-    Not a policy: it sees every goal's outcome, so it bounds what a stage-2 policy can get from
-    this CESN. All goals x candidates run as one batch. The first population spreads init_std
+    Not a policy: it sees every goal's outcome, so it measures what a few held actions get from
+    this CESN (a yardstick for stage 2, not a bound: a policy that acts at every decision and
+    sees the arm can do better). All goals x candidates run as one batch. The first population spreads init_std
     around the CESN alone (a = target / ARM_REACH for "context", else a = 0), or is candidates
     (m, phases, 2) for every goal. env_kw: TaskEnv's action options (default "offset").
     Returns evaluate()'s dict for each goal's best plan, with "plan" (n, phases, 2) and

@@ -1,6 +1,6 @@
 """Tests for darc-numpy: `python test_darc.py` (45-70 s on a 2-core machine); `python
 test_darc.py --slow` adds the end-to-end runs (the command line, both protocols, the notebook,
-the committed reaching run repeated bit for bit; 7-11 min in all). `pytest test_darc.py` works
+the committed reaching run repeated bit for bit; 8-11 min in all). `pytest test_darc.py` works
 too (DARC_SLOW_TESTS=1 for the slow ones)."""
 import os
 
@@ -1611,77 +1611,85 @@ def test_the_readmes_figures_are_the_committed_runs_and_settings():
     import inspect
     from experiments import protocols, readme_tables
     readme = open(os.path.join(HERE, "README.md")).read()
+    assert len(readme) <= 10_000
     # The results tables, as readme_tables prints them from results/ and results/paper/.
     assert readme_tables.readme_tables() in readme
+    text = " ".join(readme.split())       # the prose, its lines joined
     rows = lambda path: [json.loads(line) for line in open(os.path.join(HERE, path))]
     with open(os.path.join(HERE, "results", "paper", "summary.json")) as f:
         paper_run = json.load(f)
     darc_ = [paper_run[task]["darc"] for task in ("reach", "obstacle")]
-    assert ("reaches few targets ({0[success]}/{0[n]}, {1[success]}/{1[n]})".format(*darc_)
-            in readme)
+    assert "reaches few targets ({0[success]}/{0[n]}, {1[success]}/{1[n]})".format(*darc_) in text
+    paper, mine = protocols.PROTOCOLS["paper"], protocols.PROTOCOLS["ours"]
+    assert f"{', '.join(str(mine[t]['seeds']) for t in ('reach', 'obstacle'))} and " \
+           f"{mine['circle']['seeds']} seeds" in text
+    assert all(paper[t]["seeds"] == mine[t]["seeds"] for t in darc.TASKS)
     fair = rows("results/sweeps/fair_baseline.jsonl")
-    total = lambda config: sum(r["test"] for r in fair if r["config"] == config)
-    assert f"(reaching: {total('ppo')}/128, without {total('ppo_no_time_left')}/128)" in readme
+    seeds = lambda config: " + ".join(str(r["test"]) for r in sorted(
+        (r for r in fair if r["config"] == config), key=lambda r: r["seed"]))
+    assert f"(reaching, 2 seeds: {seeds('ppo')} /128, without {seeds('ppo_no_time_left')})" in text
     ours = [r for r in rows("results/sweeps/mujoco_check.jsonl") if r["protocol"] == "ours"]
-    lost = max(r["pymunk"]["success"] - r["mujoco"]["success"] for r in ours if "n" in r["pymunk"])
+    moved = max(abs(r["pymunk"]["success"] - r["mujoco"]["success"])
+                for r in ours if "n" in r["pymunk"])
     mm = max(abs(r["pymunk"]["mm"] - r["mujoco"]["mm"]) for r in ours if "mm" in r["pymunk"])
-    assert f"ours loses at most {('no', 'one', 'two')[lost]} target, {mm:.1f} mm" in readme
+    assert f"ours moves by {('no', 'one', 'two')[moved]} target at most, {mm:.1f} mm" in text
     # The differences table against experiments/appendix_table.py's committed output.
     appendix = open(os.path.join(HERE, "results", "sweeps", "appendix_table.md")).read()
     cell = lambda name: re.findall(r"\[(-?[\d.]+), (-?[\d.]+)\], ±([\d.]+)",
                                    appendix.split(f"| {name} |")[1].split("\n")[0])
     (q2_lo, q2_hi, q2_noise), paper_q2 = cell("q2 (rad)")[1], cell("q2 (rad)")[2]
-    assert f"q2 in [{q2_lo}, {q2_hi}], q̇1 ≤ {cell('q̇1 (rad/s)')[1][1]}" in readme
-    assert f"± 5 % is ± {q2_noise} rad, not ± {paper_q2[2]}" in readme
+    assert f"obstacle task: q2 in [{q2_lo}, {q2_hi}], q̇1 ≤ {cell('q̇1 (rad/s)')[1][1]}" in text
+    assert f"± 5 % noise is ± {q2_noise} rad, not ± {paper_q2[2]}" in text
     paper_q1dot = cell("q̇1 (rad/s)")[2]
     assert (f"q2 in [{paper_q2[0]}, {float(paper_q2[1]):.1f}] rad, q̇1 ≤ {paper_q1dot[1]} rad/s"
-            in readme)
+            in text)
     box = re.search(r"obstacle: .* x (-[\d.]+) to ([\d.]+)", appendix).groups()
-    assert f"becomes [−{-float(box[0]):.1f}, {float(box[1]):.1f}]" in readme
+    assert f"± 0.21 m, is [−{-float(box[0]):.1f}, {float(box[1]):.1f}] to the CESN" in text
     assert "Adopted for the paper protocol: no, stage 1 is worse" in appendix
     today, pick = re.search(r"\| reach \| (\d+), \d+ \| (\d+), \d+ \|", appendix).groups()
     assert re.search(r"\| \(-30, 57\) \| 1.41 \|", appendix)       # the rule's pick
-    assert (f"the Appendix-closest, (−30°, 57°), cuts stage 1 (reaching {today} → {pick} of "
-            f"{2 * len(darc.training_targets()[0])} reproduced)" in readme)
-    assert "(−90°, 90°)" in readme and np.allclose(np.degrees(r2d.HOME_Q), (-90, 90))
-    assert f"set-point at {r2d.REF_SPEED:.0f} rad/s (8 fails)" in readme
-    assert re.search(r"\n\| \(-30, 57\) \| [\d.]+ \| [\d.]+ \| 1.41 \| - \|", appendix)  # 8 fails
+    assert (f"(−30°, 57°), closest to the Appendix table, cuts the reaching CESN from {today} "
+            f"to {pick} of {2 * len(darc.training_targets()[0])} demonstrations" in text)
+    assert "(−90°, 90°)" in text and np.allclose(np.degrees(r2d.HOME_Q), (-90, 90))
+    assert (f"the PD's set-point moves at {r2d.REF_SPEED:.0f} rad/s (at 8 some demonstrations "
+            "fail)" in text)
+    # the rule's pick at 3, 4.5, 6 and 8 rad/s: at 8 a demonstration fails
+    assert re.search(r"\n\| \(-30, 57\) \| [\d.]+ \| [\d.]+ \| 1.41 \| - \|", appendix)
     # The settings, against protocols.py and darc.py.
     reach = darc.TASKS["reach"]
-    assert f"bonus {reach['bonus']:.0f} − {reach['gamma_L']:.0f} L" in readme
+    assert f"bonus {reach['bonus']:.0f} − {reach['gamma_L']:.0f} L" in text
     std_cm = protocols.PAPER_STD * darc.ARM_REACH * 100
-    assert f"a fixed std of {protocols.PAPER_STD} ({std_cm:.0f} cm" in readme
+    assert f"a fixed std of {protocols.PAPER_STD} ({std_cm:.0f} cm" in text
     assert (f"{len(darc.training_targets()[0])} ({len(darc.training_targets(darc.OBSTACLE)[0])}) "
-            "demonstrated, 64 test" in readme)
-    paper, mine = protocols.PROTOCOLS["paper"], protocols.PROTOCOLS["ours"]
+            "demonstrated, 64 test" in text)
     cesn = lambda p, task, key: p[task]["cesn"][key]
     assert (f"{cesn(paper, 'obstacle', 'n_reservoir')} units, leak "
-            f"{cesn(paper, 'obstacle', 'leak')}"
-            f" (reaching: {cesn(paper, 'reach', 'n_reservoir')}, leak "
-            f"{cesn(paper, 'reach', 'leak')}, ridge {cesn(paper, 'reach', 'ridge'):.0e}"
-            .replace("e-06", "e-6") in readme)
+            f"{cesn(paper, 'obstacle', 'leak')} (reaching: {cesn(paper, 'reach', 'n_reservoir')}, "
+            f"leak {cesn(paper, 'reach', 'leak')}, spectral radius "
+            f"{cesn(paper, 'reach', 'spectral_radius')}, ridge "
+            f"{cesn(paper, 'reach', 'ridge'):.0e}".replace("e-06", "e-6") in text)
     assert (f"{cesn(mine, 'reach', 'n_reservoir')} units, leak {cesn(mine, 'reach', 'leak'):.0f}, "
             f"ridge {cesn(mine, 'reach', 'ridge'):.0f} (obstacle {cesn(mine, 'obstacle', 'ridge')})"
-            in readme)
+            in text)
     assert cesn(paper, "circle", "ridge") == cesn(paper, "obstacle", "ridge")
-    assert f"its demonstrations, ridge {cesn(mine, 'circle', 'ridge'):.0f}" in readme
+    assert (f"one of its own on those demonstrations, ridge {cesn(mine, 'circle', 'ridge'):.0f}"
+            in text)
     std = protocols.paper_ppo(1000)
-    assert (f"{protocols.PAPER_PPO['hidden'][0]} units (64: over 3 hours), a fixed std "
-            f"{std['fixed_std']} falling to {std['std_decay'][2]:.3f}" in readme)
+    assert (f"{protocols.PAPER_PPO['hidden'][0]} units (64 would take 3 hours); a fixed std "
+            f"{std['fixed_std']} falling to {std['std_decay'][2]:.3f}" in text)
     assert protocols.CIRCLE_ROLLOUT["rollout_steps"] == 33 * 60
-    assert "(circle: 33 envs × 60)" in readme
-    assert paper["circle"]["darc"]["num_envs"] == 33
+    assert "(circle: 33 envs × 60)" in text and paper["circle"]["darc"]["num_envs"] == 33
     k = lambda p, model: " / ".join(f"{p[t][model]['episodes'] // 1000}k" for t in darc.TASKS)
-    assert f"{k(paper, 'darc')}, PPO {k(paper, 'ppo')}" in readme
-    assert f"| {k(mine, 'darc')} |" in readme
-    assert k(mine, "darc") == k(mine, "ppo")
-    circle = darc.TASKS["circle"]
+    assert f"{k(paper, 'darc')}, PPO {k(paper, 'ppo')}" in text
+    assert f"| {k(mine, 'darc')} |" in text and k(mine, "darc") == k(mine, "ppo")
+    circle, obstacle = darc.TASKS["circle"], darc.OBSTACLE
+    gap = (np.linalg.norm(np.subtract(circle["center"], obstacle.center)) - circle["radius"]
+           - obstacle.radius)
     assert (f"centre ({circle['center'][0] * 100:.0f}, {circle['center'][1] * 100:.0f}) cm, radius "
-            f"{circle['radius'] * 100:.0f} cm" in readme)
+            f"{circle['radius'] * 100:.0f} cm, {gap * 100:.0f} cm from the obstacle" in text)
     fit = inspect.signature(darc.CESN.fit).parameters
     assert fit["copies"].default == 10 and fit["noise"].default == 0.05
-    assert "10 noisy copies of each demonstration (feedback ± 5 % of its range)" in readme
-    assert len(readme) <= 10_000
+    assert "10 noisy copies of each demonstration (feedback ± 5 % of its range)" in text
 
 
 @slow

@@ -21,8 +21,8 @@ arXiv 2411.10991) learns a skill in two stages:
    obstacle, or tracks a moving target.
 
 Every step below runs the project's own code: `reacher2d.py` (the arm), `ppo_numpy.py` (PPO),
-`darc.py` (the method) and `experiments/` (the reproduction). Bar section 8, nothing is trained
-here: the tables, curves and trajectories come from the committed runs (`results/` for `python
+`darc.py` (the method) and `experiments/` (the reproduction). Nothing is trained here but in
+section 8: the tables, curves and trajectories come from the committed runs (`results/` for `python
 darc.py`, `results/paper/` for `python darc.py --protocol paper`). On a 2-core AMD EPYC,
 `python darc.py --quick` trains all three tasks in 75-95 s, and "Run all" here takes 45-60 s,
 most of it section 8, which trains DARC on a new task. The README's "Words" explains the
@@ -58,8 +58,9 @@ damping of 1 N·m·s/rad on each joint, joint 2 within ±3 rad, 50 control steps
 gravity. Each joint is nearly a damped rotor with a time constant of 1 s: a torque accelerates
 the arm, it does not set its speed. It starts folded at `HOME_Q` = (-90°, 90°). The grey rings
 bound the workspace. The **training** targets (the CESN's demonstrations) fill a sector; the
-**test** targets, on which the RL module trains and is tested as in the paper, and the
-**held-out** ones, which it never sees, lie outside that sector (outside `darc.DEMO_REGION`).
+**interpolated** ones lie between them (to check the CESN alone in between); the **test**
+targets, on which the RL module trains and is tested as in the paper, and the **held-out** ones,
+which it never sees, lie outside that sector (outside `darc.DEMO_REGION`).
 ''')
 code(r'''
 sets = darc.target_sets("reach")
@@ -104,18 +105,20 @@ The reservoir update (paper Eq. 1–2) and readout (Eq. 3–4), as in `darc.CESN
 $$x_{net} = W_x x(t-1) + W_c c(t) + W_f f(t) + W_u u(t),\qquad x(t) = (1-\alpha)\,x(t-1) + \alpha \tanh(x_{net})$$
 $$y(t) = W_{out}[1; x(t)],\qquad W_{out} = Y X^\top (X X^\top + \lambda I)^{-1}$$
 
-`W_x` is random and scaled to spectral radius 0.5 (the echo-state property: the state forgets its
-initial condition); the leak α is 1 and the ridge λ is 1, a strong one that keeps the closed loop
-smooth enough for stage 2 to steer (ours' obstacle task: 0.1, which extrapolates further). The
-project's CESN (`ours`, `darc.CESN`'s defaults: 600 units) takes the feedback on every task, and
-its readout is fitted on the demonstrations plus 10 copies whose feedback carries ±5 % uniform
-noise (paper Appendix A) with the copies' torque targets relabelled to the PD controller's action
-at the noisy state (`augment="relabel"`), which makes the closed loop correct its own errors. The
-paper's CESN for reaching takes the context alone, so its torques drive the arm open loop: on
-Reacher's joints only a slow reservoir gets most demonstrations right (600 units, leak 0.2,
-spectral radius 0.95, ridge 1e-6); for the obstacle task and the circle it takes the feedback
-too (300 units, leak 0.3) with the paper's clean outputs (`augment="paper"`). Every number is in
-`experiments/protocols.py`; each training seed s has its own CESN,
+`W_x` is random, scaled to spectral radius 0.5 so that the state forgets where it started (the
+echo-state property), and a bias `W_b` is added to x_net (Eq. 1 has none); here there is no
+input u. The two protocols fit different CESNs:
+
+* **ours** (`darc.CESN`'s defaults, 600 units, leak α = 1, ridge λ = 1; 0.1 on the obstacle
+  task) feeds back the joints on every task, and fits its readout on the demonstrations plus
+  10 noisy copies whose torque targets are the PD controller's action at the noisy state
+  (`augment="relabel"`), so that the closed loop learns to correct a perturbed arm;
+* **the paper's** feeds the context alone on reaching, so its torques drive the arm open loop,
+  which only a slow reservoir does well (600 units, leak 0.2, spectral radius 0.95, ridge
+  1e-6); on the other tasks it feeds back the joints too (300 units, leak 0.3), with Appendix
+  A's 10 noisy copies and clean outputs (`augment="paper"`).
+
+Every number is in `experiments/protocols.py`; each training seed s has its own CESN,
 `darc.fit_task_cesn(task, s, **PROTOCOLS[protocol][task]["cesn"])`.
 ''')
 md(r'''
@@ -206,9 +209,10 @@ md(r'''
 `darc.TaskEnv` is the paper's MDP: a batch of arms that the frozen CESN drives, seen through the
 state [cos q, sin q, q, q̇, p_target, p_tip]; every `k` steps (reaching 25, the other tasks 5)
 the agent's action a ∈ [-1, 1]² sets the CESN's context for the next k steps, and the reward is
-Eq. 5 summed over them. In the paper's method the action *is* the context, c = 0.21 m · a, so an
-untrained policy (a = 0) starts at the arm's base; in ours it moves an offset from the target,
-c = target + 0.2 m · o, so a = 0 is the CESN alone. Every other setting of both is in
+Eq. 5 summed over them. In the paper's method the action *is* the context, c = 0.21 m · a (the
+arm's reach: the paper gives no scale), so an untrained policy (a = 0) starts at the arm's base;
+in ours it moves an offset from the target, c = target + 0.2 m · o (`action="increment"`; on the
+circle the action is the offset, `"offset"`), so a = 0 is the CESN alone. Every other setting of both is in
 `experiments/protocols.py`, and the README's differences table lists them beside the paper's.
 ''')
 md(r'''
@@ -312,8 +316,9 @@ md(r'''
 Each task compares **PD** (ground truth), the **CESN** alone (context = target), **DARC**, **PPO**
 alone on torques at the same period k with the same reward (the paper's baseline; the paper
 protocol gives it 200,000 reaching and obstacle episodes against DARC's 50,000, ours the same
-episodes), and the **search**, the cross-entropy method over a few held contexts per target: it
-sees every outcome, so it bounds what stage 2 can get from the CESN. The tables are the committed
+episodes), and the **search**, the cross-entropy method over a few offsets per target, each held
+for part of the episode: a yardstick of what fixed contexts get from the CESN (DARC, which sees
+the arm at every decision, can pass it). The tables are the committed
 runs', each seed with its own CESN.
 ''')
 code(r'''
@@ -407,9 +412,9 @@ Each panel holds every context kept fixed through one reaching episode, over the
 action box, coloured by how far from the test target (×) the CESN alone ends; red outlines the
 contexts that end within 1 cm, the white dot is where the untrained policy starts and the white
 circle how far it explores (seed 0's committed CESNs). The paper's CESN sees the context alone,
-so neighbouring contexts send the arm to far-apart places: its few red cells are isolated, far
-from the start, and pay little even when found, as their paths are long (the bonus
-100 − 100 L loses 1 a centimetre). Ours' CESN also sees the arm's joints: the distance falls
+so neighbouring contexts send the arm to far-apart places: its few red cells are isolated and
+far from the start, and many pay little even when found, as their paths are long (the bonus
+100 − 100 L loses 1 a centimetre; printed below). Ours' CESN also sees the arm's joints: the distance falls
 smoothly into a basin next to the target, within the reach of its exploration.
 ''')
 code(r'''

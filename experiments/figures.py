@@ -32,7 +32,7 @@ def draw_workspace(ax, obstacle):
 
 
 def plot_targets(task, sets):
-    """The target sets of a task (paper Fig. 6a)."""
+    """The target sets of a task (paper Fig. 2a)."""
     fig, (ax,) = _figure()
     draw_workspace(ax, darc.TASKS[task]["obstacle"])
     style = {"train": ("o", "C0"), "interp": ("+", "C9"), "test": ("x", "C3"),
@@ -66,7 +66,7 @@ def plot_trajectories(task, runs, sets, n=10):
 
 def plot_learning(task, summary):
     """Above: test-set success (or the circle's tracking error) of the mean action during
-    training, seeds pooled, beside the search bound and the models that need no training.
+    training, seeds pooled, beside the search and the models that need no training.
     Below: the policy's std at every PPO update, one line per seed (a std that collapses
     stops exploring)."""
     from matplotlib.figure import Figure

@@ -25,8 +25,9 @@ README_MODELS = {"reach": ("cesn", "darc", "ppo", "search"),
                  "circle": ("pd", "cesn", "darc", "ppo")}
 HEADINGS = {"reach": "**Reaching** (50 steps, k = 25), within 1 cm (held-out)",
             "obstacle": "**Around the obstacle** (100 steps, k = 5), within 1 cm (held-out), "
-                        "steps in the obstacle",
-            "circle": "**Circle** (300 steps, k = 5), mean radial error ± SEM over seeds"}
+                        "steps a link spent in the obstacle (all episodes)",
+            "circle": "**Circle** (300 steps, k = 5), mean radial error ± SEM (its standard "
+                      "error over seeds)"}
 
 
 def comparison_table(task, summaries, models=None):

@@ -6,7 +6,7 @@ three tasks, as `python darc.py` runs it, with the summaries, saved models, figu
                    [--show-settings]
 
 Each task fits a CESN per seed (stage 1), then runs the PD controller, the CESN alone, the
-search bound and the trained models with each seed's CESN, in worker processes, and writes
+search and the trained models with each seed's CESN, in worker processes, and writes
 OUT/summary.json (results, settings and the numeric environment), OUT/models/, the figures
 and the GIF. load_trained() reads the models back without training.
 """
@@ -206,7 +206,7 @@ def headline(task, s):
 
 
 def markdown_table(task, summary):
-    rows = ["| model | here | paper | final distance (mm) | path length (m) | collision steps "
+    rows = ["| model | this run | paper | final distance (mm) | path length (m) | collision steps "
             "| held-out | episodes trained/run | train s/run |", "|" + " --- |" * 9]
     for model, s in summary.items():
         here = headline(task, s)
@@ -219,8 +219,8 @@ def markdown_table(task, summary):
     if "search" in summary:
         rows.append("\nsearch: the cross-entropy method per target over a few held contexts "
                     f"({summary['search']['rollouts_per_target']} rollouts per target). It sees "
-                    "each target's outcome: not a policy, but a bound on what stage 2 can get "
-                    "from this CESN.")
+                    "each target's outcome: not a policy, but a yardstick of what a few held "
+                    "contexts get from this CESN.")
     return "\n".join(rows)
 
 
