@@ -4,8 +4,8 @@ Koulaeizadeh and Oztop, "Modulating Reservoir Dynamics via Reinforcement Learnin
 Robot Skill Synthesis". This file is the method, top to bottom: the CESN (Eq. 1-4, Appendix A),
 the three tasks and their rewards (Eq. 5, Table 1), the vector env that stage 2 trains in,
 evaluation beside the PD controller, stage 2's training, and a search over held contexts that
-measures what a few fixed contexts get from a CESN. The arm is reacher2d.py, the PPO ppo_numpy.py; with
-those two beside it this file runs on its own (10-13 s on a 2-core machine):
+measures what a few fixed contexts get from a CESN. The arm is reacher2d.py, the PPO
+ppo_numpy.py; with those two beside it this file runs on its own (10-13 s on a 2-core AMD EPYC):
 
     import os, platform
     # Before NumPy loads, since it reads these then. PPO turns last-bit differences into other
@@ -866,10 +866,10 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
 
     Not a policy: it sees every goal's outcome, so it measures what a few held actions get from
     this CESN (a yardstick for stage 2, not a bound: a policy that acts at every decision and
-    sees the arm can do better). All goals x candidates run as one batch. The first population spreads init_std
-    around the CESN alone (a = target / ARM_REACH for "context", else a = 0), or is candidates
-    (m, phases, 2) for every goal. env_kw: TaskEnv's action options (default "offset").
-    Returns evaluate()'s dict for each goal's best plan, with "plan" (n, phases, 2) and
+    sees the arm can do better). All goals x candidates run as one batch. The first population
+    spreads init_std around the CESN alone (a = target / ARM_REACH for "context", else a = 0), or
+    is candidates (m, phases, 2) for every goal. env_kw: TaskEnv's action options (default
+    "offset"). Returns evaluate()'s dict for each goal's best plan, with "plan" (n, phases, 2) and
     "rollouts" per goal."""
     spec = task_spec(task)
     decisions = spec["steps"] // spec["k"]

@@ -1,4 +1,4 @@
-"""Tests for darc-numpy: `python test_darc.py` (45-70 s on a 2-core machine); `python
+"""Tests for darc-numpy: `python test_darc.py` (45-70 s on a 2-core AMD EPYC); `python
 test_darc.py --slow` adds the end-to-end runs (the command line, both protocols, the notebook,
 the committed reaching run repeated bit for bit; 8-11 min in all). `pytest test_darc.py` works
 too (DARC_SLOW_TESTS=1 for the slow ones)."""
@@ -1619,7 +1619,8 @@ def test_the_readmes_figures_are_the_committed_runs_and_settings():
     with open(os.path.join(HERE, "results", "paper", "summary.json")) as f:
         paper_run = json.load(f)
     darc_ = [paper_run[task]["darc"] for task in ("reach", "obstacle")]
-    assert "reaches few targets ({0[success]}/{0[n]}, {1[success]}/{1[n]})".format(*darc_) in text
+    assert ("this DARC reaches {0[success]}/{0[n]} and {1[success]}/{1[n]} targets"
+            .format(*darc_) in text)
     paper, mine = protocols.PROTOCOLS["paper"], protocols.PROTOCOLS["ours"]
     assert f"{', '.join(str(mine[t]['seeds']) for t in ('reach', 'obstacle'))} and " \
            f"{mine['circle']['seeds']} seeds" in text
@@ -1627,12 +1628,12 @@ def test_the_readmes_figures_are_the_committed_runs_and_settings():
     fair = rows("results/sweeps/fair_baseline.jsonl")
     seeds = lambda config: " + ".join(str(r["test"]) for r in sorted(
         (r for r in fair if r["config"] == config), key=lambda r: r["seed"]))
-    assert f"(reaching, 2 seeds: {seeds('ppo')} /128, without {seeds('ppo_no_time_left')})" in text
+    assert (f"(reaching, 2 seeds: {seeds('ppo')} /128; without the time left "
+            f"{seeds('ppo_no_time_left')})" in text)
     ours = [r for r in rows("results/sweeps/mujoco_check.jsonl") if r["protocol"] == "ours"]
     moved = max(abs(r["pymunk"]["success"] - r["mujoco"]["success"])
                 for r in ours if "n" in r["pymunk"])
-    mm = max(abs(r["pymunk"]["mm"] - r["mujoco"]["mm"]) for r in ours if "mm" in r["pymunk"])
-    assert f"ours moves by {('no', 'one', 'two')[moved]} target at most, {mm:.1f} mm" in text
+    assert f"ours moves by {('no', 'one', 'two')[moved]} target at most" in text
     # The differences table against experiments/appendix_table.py's committed output.
     appendix = open(os.path.join(HERE, "results", "sweeps", "appendix_table.md")).read()
     cell = lambda name: re.findall(r"\[(-?[\d.]+), (-?[\d.]+)\], ±([\d.]+)",
@@ -1644,15 +1645,17 @@ def test_the_readmes_figures_are_the_committed_runs_and_settings():
     assert (f"q2 in [{paper_q2[0]}, {float(paper_q2[1]):.1f}] rad, q̇1 ≤ {paper_q1dot[1]} rad/s"
             in text)
     box = re.search(r"obstacle: .* x (-[\d.]+) to ([\d.]+)", appendix).groups()
-    assert f"± 0.21 m, is [−{-float(box[0]):.1f}, {float(box[1]):.1f}] to the CESN" in text
+    assert (f"the ± {darc.ARM_REACH:.2f} m context box is thus [−{-float(box[0]):.1f}, "
+            f"{float(box[1]):.1f}] to the CESN" in text)
     assert "Adopted for the paper protocol: no, stage 1 is worse" in appendix
     today, pick = re.search(r"\| reach \| (\d+), \d+ \| (\d+), \d+ \|", appendix).groups()
     assert re.search(r"\| \(-30, 57\) \| 1.41 \|", appendix)       # the rule's pick
-    assert (f"(−30°, 57°), closest to the Appendix table, cuts the reaching CESN from {today} "
-            f"to {pick} of {2 * len(darc.training_targets()[0])} demonstrations" in text)
+    assert (f"from (−30°, 57°), closest to the Appendix table, the protocol's reaching CESN "
+            f"reproduces {pick} of its {2 * len(darc.training_targets()[0])} demonstrations, not "
+            f"{today}" in text)
     assert "(−90°, 90°)" in text and np.allclose(np.degrees(r2d.HOME_Q), (-90, 90))
-    assert (f"the PD's set-point moves at {r2d.REF_SPEED:.0f} rad/s (at 8 some demonstrations "
-            "fail)" in text)
+    assert (f"the PD's set-point moves at {r2d.REF_SPEED:.0f} rad/s: at 8 some demonstrations "
+            "fail" in text)
     # the rule's pick at 3, 4.5, 6 and 8 rad/s: at 8 a demonstration fails
     assert re.search(r"\n\| \(-30, 57\) \| [\d.]+ \| [\d.]+ \| 1.41 \| - \|", appendix)
     # The settings, against protocols.py and darc.py.
@@ -1675,7 +1678,7 @@ def test_the_readmes_figures_are_the_committed_runs_and_settings():
     assert (f"one of its own on those demonstrations, ridge {cesn(mine, 'circle', 'ridge'):.0f}"
             in text)
     std = protocols.paper_ppo(1000)
-    assert (f"{protocols.PAPER_PPO['hidden'][0]} units (64 would take 3 hours); a fixed std "
+    assert (f"two hidden layers of {protocols.PAPER_PPO['hidden'][0]} (64: 3 hours); a fixed std "
             f"{std['fixed_std']} falling to {std['std_decay'][2]:.3f}" in text)
     assert protocols.CIRCLE_ROLLOUT["rollout_steps"] == 33 * 60
     assert "(circle: 33 envs × 60)" in text and paper["circle"]["darc"]["num_envs"] == 33
@@ -1686,10 +1689,16 @@ def test_the_readmes_figures_are_the_committed_runs_and_settings():
     gap = (np.linalg.norm(np.subtract(circle["center"], obstacle.center)) - circle["radius"]
            - obstacle.radius)
     assert (f"centre ({circle['center'][0] * 100:.0f}, {circle['center'][1] * 100:.0f}) cm, radius "
-            f"{circle['radius'] * 100:.0f} cm, {gap * 100:.0f} cm from the obstacle" in text)
+            f"{circle['radius'] * 100:.0f} cm, around the obstacle" in text)
+    assert f"counter-clockwise from the bottom; {gap * 100:.0f} cm from our obstacle" in text
+    assert (f"the obstacle r = {obstacle.radius * 100:.0f} cm at ({obstacle.center[0] * 100:.0f}, "
+            f"{obstacle.center[1] * 100:.0f}) cm" in text)
+    delta = [mine[t]["darc"]["env_kw"]["delta"] for t in ("reach", "obstacle")]
+    assert f"changed by d · a (d = {delta[0]:.0f}, obstacle {delta[1]};" in text
+    assert len(protocols.PAPER_PPO["hidden"]) == 2
     fit = inspect.signature(darc.CESN.fit).parameters
     assert fit["copies"].default == 10 and fit["noise"].default == 0.05
-    assert "10 noisy copies of each demonstration (feedback ± 5 % of its range)" in text
+    assert "u2); 10 noisy copies" in text and "so ± 5 % noise is" in text
 
 
 @slow

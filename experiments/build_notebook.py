@@ -24,9 +24,9 @@ Every step below runs the project's own code: `reacher2d.py` (the arm), `ppo_num
 `darc.py` (the method) and `experiments/` (the reproduction). Nothing is trained here but in
 section 8: the tables, curves and trajectories come from the committed runs (`results/` for `python
 darc.py`, `results/paper/` for `python darc.py --protocol paper`). On a 2-core AMD EPYC,
-`python darc.py --quick` trains all three tasks in 75-95 s, and "Run all" here takes 45-60 s,
+`python darc.py --quick` trains all three tasks in 80-95 s, and "Run all" here takes 50-60 s,
 most of it section 8, which trains DARC on a new task. The README's "Words" explains the
-project's terms (held-out targets, the search, relabelled augmentation, readings of PPO).
+project's terms (test and held-out targets, the search, relabelled augmentation).
 ''')
 code(r'''
 import os
@@ -211,8 +211,9 @@ state [cos q, sin q, q, q̇, p_target, p_tip]; every `k` steps (reaching 25, the
 the agent's action a ∈ [-1, 1]² sets the CESN's context for the next k steps, and the reward is
 Eq. 5 summed over them. In the paper's method the action *is* the context, c = 0.21 m · a (the
 arm's reach: the paper gives no scale), so an untrained policy (a = 0) starts at the arm's base;
-in ours it moves an offset from the target, c = target + 0.2 m · o (`action="increment"`; on the
-circle the action is the offset, `"offset"`), so a = 0 is the CESN alone. Every other setting of both is in
+in ours it moves an offset from the target, c = target + 0.2 m · o, where o starts at 0 and each
+action adds d · a to it (`action="increment"`; on the circle the action is o itself,
+`"offset"`), so a = 0 is the CESN alone. Every other setting of both is in
 `experiments/protocols.py`, and the README's differences table lists them beside the paper's.
 ''')
 md(r'''
@@ -496,7 +497,7 @@ CESN (seed 0, stage 1 of ours' circle run, fitted to the obstacle task's point-t
 demonstrations) tracks a circle it was never shown: radius 4 cm instead of 7, centred at
 (-3, 13) cm instead of (0, 11). Alone, with the moving target as its context, it lags and cuts
 the circle short. DARC's stage 2 trains on the new circle here, from scratch, at ours' circle
-settings for 1,536 episodes (whole PPO updates; under a minute on a 2-core machine), and
+settings for 1,536 episodes (a whole number of PPO updates; 30-65 s on a 2-core AMD EPYC), and
 tracks it more closely.
 Change `my_task` and run the cell again to try another circle: the arm must be able to reach it
 (1 to 21 cm from the base).

@@ -25,7 +25,7 @@ README_MODELS = {"reach": ("cesn", "darc", "ppo", "search"),
                  "circle": ("pd", "cesn", "darc", "ppo")}
 HEADINGS = {"reach": "**Reaching** (50 steps, k = 25), within 1 cm (held-out)",
             "obstacle": "**Around the obstacle** (100 steps, k = 5), within 1 cm (held-out), "
-                        "steps a link spent in the obstacle (all episodes)",
+                        "steps a link spent in the obstacle (test episodes)",
             "circle": "**Circle** (300 steps, k = 5), mean radial error ± SEM (its standard "
                       "error over seeds)"}
 
@@ -92,7 +92,8 @@ def tight_bound(rows, protocol, task):
 
 if __name__ == "__main__":
     print(readme_tables())
-    # The tight search (experiments/search_bound.py), for the record: its rows beside the runs.
+    # For the record, not the README: the tight search (experiments/search_bound.py, more
+    # phases and a larger population), summed over the seeds it ran for.
     bounds = [json.loads(line) for log in glob.glob(os.path.join(ROOT, "results", "sweeps",
                                                                   "search_bound*.jsonl"))
               for line in open(log)]
@@ -100,5 +101,6 @@ if __name__ == "__main__":
         for task in TIGHT:
             tight = tight_bound(bounds, protocol, task)
             if tight is not None:
-                print(f"\ntight search, {protocol}, {task}: {tight['success']}/{tight['n']} "
+                print(f"\n(the record) tight search, {protocol}, {task}: "
+                      f"{tight['success']}/{tight['n']} "
                       f"({tight['heldout_success']}/{tight['heldout_n']} held-out)")

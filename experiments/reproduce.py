@@ -206,8 +206,8 @@ def headline(task, s):
 
 
 def markdown_table(task, summary):
-    rows = ["| model | this run | paper | final distance (mm) | path length (m) | collision steps "
-            "| held-out | episodes trained/run | train s/run |", "|" + " --- |" * 9]
+    rows = ["| model | this run | paper | final distance (mm) | path length (m) | collision "
+            "steps | held-out | episodes trained/run | train s/run |", "|" + " --- |" * 9]
     for model, s in summary.items():
         here = headline(task, s)
         held = f"{s['heldout_success']}/{s['heldout_n']}" if "heldout_n" in s else "-"
@@ -457,7 +457,7 @@ def main(argv=None):
     parser.add_argument("--models", help=f"comma-separated, from {','.join(MODELS)} (default: "
                         f"the protocol's, without {','.join(ON_REQUEST)})")
     parser.add_argument("--quick", action="store_true", help="one seed at a small budget: "
-                        "the quick start (75-95 s on a 2-core machine)")
+                        "the quick start (80-95 s on a 2-core AMD EPYC)")
     parser.add_argument("--seeds", type=int, help="training seeds per model")
     parser.add_argument("--episodes", type=int, help="training episodes per run")
     parser.add_argument("--out", help="directory for summary.json, the models and the "
