@@ -275,6 +275,8 @@ class PPO:
       std_decay       (step, every, floor): the fixed std falls by step every `every`
                       environment steps, down to floor
       tanh_mean       squash the policy's mean with tanh
+    Each setting is also an attribute of the same name; log_std holds the policy's log std
+    (learned, or the log of the fixed std), total_steps the environment steps trained so far.
     """
 
     RETURNS = ("gae", "rewards_to_go", "normalized_mc")
@@ -334,6 +336,8 @@ class PPO:
         return obs
 
     def normalize(self, obs):
+        """Observations as the networks see them: standardised by the running statistics
+        (clipped at +-10) with normalize_obs, else unchanged."""
         if not self.normalize_obs:
             return obs
         return clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8), -10.0, 10.0)
@@ -361,6 +365,7 @@ class PPO:
         return max(floor, round(self.fixed_std - step * (self.total_steps // every), 4))
 
     def value(self, obs):
+        """The critic's V(s) for raw observations (obs_dim,) or (n, obs_dim), normalised first."""
         return self.critic.forward(self.normalize(self._check_obs(np.atleast_2d(obs))))[0][:, 0]
 
     # -- the loss and its gradient -------------------------------------------------------

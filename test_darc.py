@@ -551,6 +551,29 @@ def test_a_full_batch_update_is_the_same_in_any_order_and_draws_nothing():
     assert np.allclose(*params, rtol=1e-9, atol=1e-12)
 
 
+def test_one_step_by_hand_is_updates_step_and_gradients_are_copies():
+    # loss_and_grad, then apply_gradients: the step PPO.update takes (one epoch, one batch),
+    # the gradient's norm clipped to max_grad_norm first (CleanRL's clip_grad_norm_).
+    rng = np.random.default_rng(7)
+    obs, act = rng.standard_normal((64, 4)), rng.standard_normal((64, 2))
+    logp, adv, ret = -rng.random(64), rng.standard_normal(64), rng.standard_normal(64)
+    by_hand, updated = (ppo.PPO(4, 2, epochs=1, minibatch_size=64, max_grad_norm=0.1, seed=0)
+                        for _ in range(2))
+    a = (adv - adv.mean()) / (adv.std(ddof=1) + 1e-8)      # update's advantage normalisation
+    by_hand.loss_and_grad(obs, act, logp, a, ret)
+    g = by_hand.gradients()
+    norm = np.sqrt(sum(np.sum(v ** 2) for v in g.values()))
+    assert norm > 0.1                                       # so the clip binds
+    g["actor"][:] = 0                                       # a copy: the step does not see it
+    by_hand.apply_gradients()
+    updated.update(obs, act, logp, adv, ret)
+    for name in ("actor", "critic"):
+        assert np.array_equal(getattr(by_hand, name).params, getattr(updated, name).params)
+    assert np.array_equal(by_hand.log_std, updated.log_std)
+    clipped = np.sqrt(sum(np.sum(v ** 2) for v in by_hand.gradients().values()))
+    assert np.isclose(clipped, 0.1 * norm / (norm + 1e-6))   # clipped in place, torch's 1e-6
+
+
 def test_the_paper_protocols_std_falls_from_its_initial_std_over_each_run():
     from experiments.protocols import PAPER_STD
     for task, spec in PROTOCOLS["paper"].items():
