@@ -36,6 +36,11 @@ MUTATIONS = {   # name: (the text in ppo_numpy.py, what it becomes)
     "the entropy term's sign flipped (loss and gradient)": (
         "loss = pg_loss + self.vf_coef * v_loss - self.ent_coef * entropy",
         "loss = pg_loss + self.vf_coef * v_loss + self.ent_coef * entropy"),
+    "the gradient's norm not clipped": (
+        "            clip_grad_norm(stepped, self.max_grad_norm)\n",
+        "            pass\n"),
+    "gradients() hands out the buffers, not copies": (
+        'return {"actor": self.actor.grad.copy(),', 'return {"actor": self.actor.grad,'),
 }
 # The entropy's gradient flips with its term: a second replacement for that mutation.
 ALSO = {"the entropy term's sign flipped (loss and gradient)": [(
