@@ -628,7 +628,7 @@ def reference_trajectory(q0, waypoints, steps, speed=REF_SPEED, dt=DT):
     return np.stack([np.interp(s, arc, points[:, j]) for j in range(2)], axis=1)
 
 
-def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q, arms=None):
+def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=None, arms=None):
     """Run the PD controller to each target; return the paper's data set D (Section 4.3).
 
     targets: (n, 2) fixed targets, reached along a planned via-point path, or (n, steps, 2)
@@ -638,6 +638,7 @@ def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q, arm
     plus collisions (T,) bool, reference (T, 2), the PD set-point, and q (T + 1, 2), the joint
     angles from the start to the end. Row t holds the feedback
     the controller saw and the action it took at step t, and the fingertip that action produced.
+    q0: the start pose (default HOME_Q, read at the call, as the arms' reset reads it).
     arms: a callable (n, obstacle) -> the vector arm to run on (default Reacher2DVec; any class
     with its q, qdot, fingertip, target, reset and step, such as a MuJoCo arm)."""
     targets = np.asarray(targets, float)
@@ -651,7 +652,7 @@ def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=HOME_Q, arm
     n = len(targets)
     env = Reacher2DVec(n, obstacle=obstacle, seed=seed) if arms is None else arms(n, obstacle)
     context = targets if moving else np.repeat(targets[:, None], steps, axis=1)   # (n, T, 2)
-    env.reset(options={"target": context[:, 0], "q": q0})
+    env.reset(options={"target": context[:, 0], "q": HOME_Q if q0 is None else q0})
     if moving:
         q_ref = inverse_kinematics(context)
     else:   # a planned path per target, then every arm steps together

@@ -1671,11 +1671,12 @@ def test_the_readmes_figures_are_the_committed_runs_and_settings():
     assert (f"the ± {darc.ARM_REACH:.2f} m context box is thus [−{-float(box[0]):.1f}, "
             f"{float(box[1]):.1f}] to the CESN" in text)
     assert "Adopted for the paper protocol: no, stage 1 is worse" in appendix
-    today, pick = re.search(r"\| reach \| (\d+), \d+ \| (\d+), \d+ \|", appendix).groups()
+    today, pick = re.search(r"\| obstacle \| \d+, (\d+) \| \d+, (\d+) \|", appendix).groups()
+    mm = re.search(r"\| circle \| ([\d.]+) mm \| ([\d.]+) mm \|", appendix).groups()
     assert re.search(r"\| \(-30, 57\) \| 1.41 \|", appendix)       # the rule's pick
-    assert (f"from (−30°, 57°), closest to the Appendix table, the protocol's reaching CESN "
-            f"reproduces {pick} of its {2 * len(darc.training_targets()[0])} demonstrations, not "
-            f"{today}" in text)
+    assert (f"from (−30°, 57°), closest to the Appendix table, the protocol's CESN alone does "
+            f"worse: {pick} obstacle test targets, not {today}; the circle {float(mm[1]):.1f} mm, "
+            f"not {float(mm[0]):.1f}" in text)
     assert "(−90°, 90°)" in text and np.allclose(np.degrees(r2d.HOME_Q), (-90, 90))
     assert (f"the PD's set-point moves at {r2d.REF_SPEED:.0f} rad/s: at 8 some demonstrations "
             "fail" in text)

@@ -47,13 +47,15 @@ PAPER = np.array([(-1.47, 1.73), (0.85, 3.0), (-3.95, 9.11), (-1.38, 6.09)])
 def demonstrations(task, q0, speed):
     """The task's demonstrations (as fit_task_cesn collects them) from q0 at `speed` rad/s, or
     None where the planner finds no collision-free path from q0 to a target."""
-    spec = darc.task_spec(task)
+    spec, today = darc.task_spec(task), r2d.REF_SPEED
     r2d.REF_SPEED = speed      # read by collect_demonstrations
     try:
         return r2d.collect_demonstrations(darc.training_targets(spec["obstacle"])[0],
                                           spec["demo_steps"], spec["obstacle"], q0=q0)
     except ValueError:         # plan_path: no collision-free path
         return None
+    finally:
+        r2d.REF_SPEED = today
 
 
 def ranges(demos):
@@ -115,7 +117,6 @@ def search(log):
         q0 = row[0][1]
         print(f"| ({np.degrees(q0[0]):.0f}, {np.degrees(q0[1]):.0f}) | "
               + " | ".join(f"{s:.2f}" if np.isfinite(s) else "-" for s, _, _ in row) + " |")
-    r2d.REF_SPEED = today
     best, q0, speed = min(picks)
     return q0, speed, best
 
@@ -155,11 +156,12 @@ if __name__ == "__main__":
     log = lambda msg: print(f"[{time.time() - t0:5.0f} s] {msg}", file=sys.stderr, flush=True)
     q0, speed = r2d.HOME_Q, r2d.REF_SPEED
     print(f"Start pose {np.round(q0, 3).tolist()} rad, set-point {speed} rad/s:\n")
-    print_table([(task, ranges(demonstrations(task, q0, speed))) for task in ("reach", "obstacle")])
+    demos = {task: demonstrations(task, q0, speed) for task in ("reach", "obstacle")}
+    print_table([(task, ranges(d)) for task, d in demos.items()])
     # CESN.fit maps each input channel's range over the demonstrations onto [-1, 1]: so the
     # paper protocol's action box, a context of +-ARM_REACH on either axis, in the CESN's units.
-    for task in ("reach", "obstacle"):
-        C = np.concatenate([d["context"] for d in demonstrations(task, q0, speed)])
+    for task, d in demos.items():
+        C = np.concatenate([e["context"] for e in d])
         centre, half = (C.max(0) + C.min(0)) / 2, (C.max(0) - C.min(0)) / 2
         box = lambda s: np.round((s * darc.ARM_REACH - centre) / half, 2).tolist()
         span = lambda j: np.round([C[:, j].min(), C[:, j].max()], 3).tolist()
@@ -167,14 +169,13 @@ if __name__ == "__main__":
               f"protocol's context box (+-{darc.ARM_REACH:.2f} m) is x {box(-1)[0]} to "
               f"{box(1)[0]}, y {box(-1)[1]} to {box(1)[1]} in the CESN's [-1, 1] units")
     print(f"\nscore of the obstacle task's ranges (the rule's): "
-          f"{distance(ranges(demonstrations('obstacle', q0, speed))):.2f}")
+          f"{distance(ranges(demos['obstacle'])):.2f}")
     if args.rule:
         new_q0, new_speed, score = search(log)
         print(f"\nThe rule's pick: start pose ({new_q0[0]:+.3f}, {new_q0[1]:.2f}) rad "
               f"= ({np.degrees(new_q0[0]):.0f}, {np.degrees(new_q0[1]):.0f}) deg, set-point "
               f"{new_speed} rad/s, score {score:.2f}:\n")
         print_table([("obstacle", ranges(demonstrations("obstacle", new_q0, new_speed)))])
-        r2d.REF_SPEED = speed
         print("\nThe paper protocol's stage 1 (CESN alone; reaching and obstacle: demonstrated "
               "targets reproduced and test successes, summed over its seeds; circle: mean radial "
               "error, mm):\n")
