@@ -1,11 +1,9 @@
 """DARC: a Context-based Echo State Network (stage 1) whose context a PPO agent modulates (stage 2).
 
-Koulaeizadeh and Oztop, "Modulating Reservoir Dynamics via Reinforcement Learning for Efficient
-Robot Skill Synthesis". This file is the method, top to bottom: the CESN (Eq. 1-4, Appendix A),
-the three tasks and their rewards (Eq. 5, Table 1), the vector env that stage 2 trains in,
-evaluation beside the PD controller, stage 2's training, and a search over held contexts that
-measures what a few fixed contexts get from a CESN. The arm is reacher2d.py, the PPO
-ppo_numpy.py; with those two beside it this file runs on its own (10-13 s on a 2-core AMD EPYC):
+Koulaeizadeh and Oztop, arXiv 2411.10991. The method, top to bottom: the CESN (Eq. 1-4,
+Appendix A), the tasks and rewards (Eq. 5, Table 1), the vector env of stage 2, evaluation,
+training, a search over held contexts, and the model file. With reacher2d.py (the arm) and
+ppo_numpy.py (the PPO) beside it, it runs alone, the project's recipe per kind of task its default:
 
     import os, platform
     # Before NumPy loads, since it reads these then. PPO turns last-bit differences into other
@@ -20,18 +18,12 @@ ppo_numpy.py; with those two beside it this file runs on its own (10-13 s on a 2
     cesn = darc.fit_task_cesn("reach")                                          # stage 1
     goals = darc.target_sets("reach")["test"]
     alone = darc.evaluate(darc.zero_action, "reach", goals, cesn=cesn)
-    print(darc.successes(alone))                             # the CESN alone: 9 of the 64
-    model, history = darc.train("reach", goals, 3_000, cesn=cesn, ppo_kw=dict(  # stage 2
-        rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3, lr_critic=1e-3,
-        init_log_std=-1.5))
-    print(darc.successes(model.evaluate(goals)))             # DARC: 21 of the 64
+    print(darc.score(alone, "reach"))                        # the CESN alone: 9 of the 64
+    model, history = darc.train("reach", goals, 3_000, cesn=cesn)               # stage 2
+    print(darc.score(model.evaluate(goals), "reach"))        # DARC: 22 of the 64
     model.save("reach_darc.npz")      # one file: darc.load_model("reach_darc.npz").evaluate(goals)
 
-(TaskEnv's default action, "offset", with the PPO settings of ours' reaching DARC; each
-protocol's own settings are in experiments/protocols.py.)
-
-The paper's experiments, both protocols, figures and the `python darc.py` command are the
-reproduction, in experiments/ (protocols.py holds every setting of a run).
+The reproduction (both protocols, figures, `python darc.py`) is in experiments/runner/.
 """
 import copy
 import hashlib
@@ -48,34 +40,38 @@ import reacher2d as r2d
 RESERVOIR, AUGMENTATION, GOALS = 2, 3, 4
 
 
+def need(ok, message):
+    """Refuse bad input where it enters, with a message that names it."""
+    if not ok:
+        raise ValueError(message)
+
+
 # ---------------------------------------------------------------------------------------
 # Stage 1: the Context-based Echo State Network (paper Section 3.1)
 # ---------------------------------------------------------------------------------------
 class CESN:
-    """A leaky-tanh reservoir driven by context c, feedback f and input u, with a linear readout.
+    """A leaky-tanh reservoir driven by context c and feedback f, with a linear readout.
 
-    Eq. 1:  x_net = W_x x(t-1) + W_c c(t) + W_f f(t) + W_u u(t) + W_b
+    Eq. 1:  x_net = W_x x(t-1) + W_c c(t) + W_f f(t) + W_b
     Eq. 2:  x(t)  = (1 - alpha) x(t-1) + alpha tanh(x_net)
     Eq. 3:  W_out = Y X^T (X X^T + ridge I)^-1,   X's columns [1, x(t)], Y's columns y(t)
     Eq. 4:  y(t)  = W_out [1, x(t)]
 
-    W_x is random, scaled to the given spectral radius (the echo-state property); W_c, W_f, W_u
-    and the bias W_b (a constant input, which Eq. 1 leaves out) are uniform in [-scale, scale].
-    Context and feedback enter normalised to [-1, 1] over the demonstrations' ranges (like the
-    paper's Appendix table), so the scales are comparable. The state is (batch, N): a step is one
-    matrix product for all episodes. Eq. 2's alpha, the leak rate, is `leak` here (alpha
-    names a reward weight in Eq. 5). The defaults are the reaching CESN of the project's
-    protocol ("ours"): chosen on the reaching task's closed loop, and a strong ridge, whose
-    smooth readout the RL module can steer."""
+    Eq. 1's input term W_u u(t) is left out: the arm gives the CESN nothing but its context and
+    feedback. W_x is random, scaled to the given spectral radius (the echo-state property); W_c,
+    W_f and the bias W_b (a constant input, which Eq. 1 leaves out) are uniform in
+    [-scale, scale]. Context and feedback enter normalised to [-1, 1] over the demonstrations'
+    ranges (like the paper's Appendix table), so the scales are comparable. The state is
+    (batch, N): a step is one matrix product for all episodes. Eq. 2's alpha, the leak rate, is
+    `leak` here (alpha names a reward weight in Eq. 5). The defaults are ours' reaching CESN."""
 
-    def __init__(self, n_context, n_feedback, n_output, n_input=0, n_reservoir=600,
-                 spectral_radius=0.5, leak=1.0, context_scale=0.3, feedback_scale=0.3,
-                 input_scale=1.0, bias_scale=0.2, ridge=1.0, seed=0):
+    def __init__(self, n_context, n_feedback, n_output, n_reservoir=600, spectral_radius=0.5,
+                 leak=1.0, context_scale=0.3, feedback_scale=0.3, bias_scale=0.2, ridge=1.0,
+                 seed=0):
         self.config = {k: v for k, v in locals().items() if k != "self"}   # what save() keeps
-        if not 0 < leak <= 1:
-            raise ValueError(f"leak must be in (0, 1], got {leak}")
-        if n_reservoir < 1 or n_context < 0 or n_feedback < 0 or n_output < 1:
-            raise ValueError("need n_reservoir >= 1, n_output >= 1 and non-negative input sizes")
+        need(0 < leak <= 1, f"leak must be in (0, 1], got {leak}")
+        need(n_reservoir >= 1 and n_output >= 1 and min(n_context, n_feedback) >= 0,
+             "need n_reservoir >= 1, n_output >= 1 and non-negative input sizes")
         rng = ppo_numpy.random_stream(seed, RESERVOIR)
         W = rng.uniform(-1, 1, (n_reservoir, n_reservoir))
         # The eigenvalue solver's last digits depend on the BLAS's thread count: rounded, the
@@ -84,7 +80,6 @@ class CESN:
         self.W_x = W * (spectral_radius / radius)
         self.W_c = rng.uniform(-context_scale, context_scale, (n_reservoir, n_context))
         self.W_f = rng.uniform(-feedback_scale, feedback_scale, (n_reservoir, n_feedback))
-        self.W_u = rng.uniform(-input_scale, input_scale, (n_reservoir, n_input))
         self.W_b = rng.uniform(-bias_scale, bias_scale, n_reservoir)
         self.n_output, self.W_out = int(n_output), None
         self.leak, self.ridge = float(leak), float(ridge)
@@ -96,32 +91,16 @@ class CESN:
     n_reservoir = property(lambda self: self.W_x.shape[0])
     n_context = property(lambda self: self.W_c.shape[1])
     n_feedback = property(lambda self: self.W_f.shape[1])
-    n_input = property(lambda self: self.W_u.shape[1])
 
     def reset(self, batch=None):
         """Zero the state for `batch` parallel episodes (None: one episode, state shape (1, N))."""
         self.x = np.zeros((1 if batch is None else batch, self.n_reservoir))
 
-    def _inputs(self, name, v, n, lead):
-        """v as a finite float array of shape lead + (n,), or (n,) for every row; None if the
-        CESN takes no such input."""
-        if n == 0:
-            return None
-        v = np.asarray(np.nan if v is None else v, dtype=float)
-        if v.shape not in ((n,), (*lead, n)) or not np.all(np.isfinite(v)):
-            raise ValueError(f"{name} must be finite with shape {(*lead, n)} or ({n},), got "
-                             f"{v.tolist() if v.ndim == 0 else v.shape}")
-        return v
-
-    def _drive(self, c, f, u):
-        """The inputs' part of Eq. 1, W_b + W_c c + W_f f + W_u u, for any leading shape."""
-        drive = self.W_b
-        if c is not None:
-            drive = drive + ((c - self.c_center) / self.c_half) @ self.W_c.T
+    def _drive(self, c, f):
+        """The inputs' part of Eq. 1, W_b + W_c c + W_f f (f None: no feedback), any leading shape."""
+        drive = self.W_b + ((c - self.c_center) / self.c_half) @ self.W_c.T
         if f is not None:
             drive = drive + ((f - self.f_center) / self.f_half) @ self.W_f.T
-        if u is not None:
-            drive = drive + u @ self.W_u.T
         return drive
 
     def _advance(self, drive):
@@ -130,62 +109,65 @@ class CESN:
         self.x = (1 - self.leak) * self.x + self.leak * np.tanh(self.x @ self.W_x.T + drive)
         return self.x
 
-    def update(self, c, f=None, u=None):
-        """Eq. 1-2: advance the reservoir state one step; returns the new state (batch, N)."""
-        lead = self.x.shape[:1]
-        c = self._inputs("context", c, self.n_context, lead)
-        f = self._inputs("feedback", f, self.n_feedback, lead)
-        u = self._inputs("input", u, self.n_input, lead)
-        return self._advance(self._drive(c, f, u))
-
     def readout(self, x):
         """Eq. 4: y = W_out [1, x] for states x of shape (..., N)."""
-        if self.W_out is None:
-            raise ValueError("the CESN has no readout yet: call fit() first")
+        need(self.W_out is not None, "the CESN has no readout yet: call fit() first")
         return self.W_out[:, 0] + x @ self.W_out[:, 1:].T
 
-    def step(self, c, f=None, u=None):
-        """One closed-loop step: update the state with (c, f, u) and return y (batch, n_output)."""
-        return self.readout(self.update(c, f, u))
+    def update(self, c, f=None):
+        """Eq. 1-2: advance the state one step with context c and feedback f, each of shape
+        (batch, n) or (n,); returns the new state (batch, N)."""
+        for name, v, n in (("context", c, self.n_context), ("feedback", f, self.n_feedback)):
+            need(n == 0 or (np.shape(v) in ((n,), (len(self.x), n)) and np.all(np.isfinite(v))),
+                 f"{name} must be finite with shape ({len(self.x)}, {n}) or ({n},)")
+        return self._advance(self._drive(np.asarray(c, float), f if f is None else
+                                         np.asarray(f, float)))
+
+    def step(self, c, f=None):
+        """One closed-loop step: update with (c, f), then y = readout (batch, n_output)."""
+        return self.readout(self.update(c, f))
 
     def fit(self, demos, washout=0, augment=None, copies=10, noise=0.05, seed=0):
         """Fit W_out by ridge regression on teacher-forced states of all demonstrations at once.
 
         demos: dicts with context (T, n_c), feedback (T, n_f), trajectory (T, n_out) as made
-        by reacher2d.collect_demonstrations (plus "reference" (T, 2) for augment="relabel",
-        and "input" (T, n_input), Eq. 1's u(t), for a CESN with n_input > 0).
+        by reacher2d.collect_demonstrations (plus "reference" (T, 2) for augment="relabel").
         augment (paper Appendix A) adds `copies` noisy copies of every episode whose feedback
         carries uniform noise of +-noise times each channel's range:
           "paper":   the outputs stay the clean demonstration;
           "relabel": the torque targets are the PD controller's action at the noisy state
                      (DART-style), so the readout learns to correct a perturbed arm.
         States of the first `washout` steps are left out of the regression."""
-        C, F, U, Y, ref = self._stack(demos, augment)
+        need(augment in (None, "paper", "relabel"),
+             f"augment must be None, 'paper' or 'relabel', got {augment!r}")
+        need(augment is None or self.n_feedback, "feedback augmentation needs feedback")
+        C, Y = self._stack(demos, "context", self.n_context), self._stack(
+            demos, "trajectory", self.n_output)
+        F = self._stack(demos, "feedback", self.n_feedback) if self.n_feedback else None
 
         def center_half(a):    # the affine map of a's range onto [-1, 1]
             lo, hi = a.reshape(-1, a.shape[-1]).min(0), a.reshape(-1, a.shape[-1]).max(0)
             return (hi + lo) / 2, np.maximum((hi - lo) / 2, 1e-3)
         self.c_center, self.c_half = center_half(C)
-        if self.n_feedback:
+        if F is not None:
             self.f_center, self.f_half = center_half(F)
         if augment is not None:
             rng = ppo_numpy.random_stream(seed, AUGMENTATION)
             noisy = F[None] + rng.uniform(-1, 1, (copies,) + F.shape) * noise * (2 * self.f_half)
             Yc = np.repeat(Y[None], copies, axis=0)
             if augment == "relabel":
+                ref = self._stack(demos, "reference", 2)
                 Yc[..., 2:4] = r2d.pd_action(noisy[..., :2], noisy[..., 2:4], ref[None])
             # The episodes, then their copies: (1 + copies) x as many rows.
             extend = lambda a, more: np.concatenate([a, more.reshape(-1, *a.shape[1:])])
             C = extend(C, np.repeat(C[None], copies, 0))
-            U = None if U is None else extend(U, np.repeat(U[None], copies, 0))
             F, Y = extend(F, noisy), extend(Y, Yc)
         # Accumulate X X^T and Y X^T step by step instead of storing every state.
         n = self.n_reservoir + 1
         XXt, YXt = np.zeros((n, n)), np.zeros((Y.shape[-1], n))
         self.reset(len(C))
-        at = lambda a, t: None if a is None else a[:, t]
         for t in range(C.shape[1]):
-            x = self._advance(self._drive(C[:, t], at(F, t), at(U, t)))
+            x = self._advance(self._drive(C[:, t], None if F is None else F[:, t]))
             if t >= washout:
                 X = np.hstack([np.ones((len(x), 1)), x])
                 XXt += X.T @ X
@@ -195,83 +177,24 @@ class CESN:
         self.reset()
         return self
 
-    def _stack(self, demos, augment):
-        """The demonstrations' context, feedback, input, trajectory and reference, each
-        (episodes, T, n); None for what this CESN and augment do not take."""
-        if augment not in (None, "paper", "relabel"):
-            raise ValueError(f"augment must be None, 'paper' or 'relabel', got {augment!r}")
-        if len(demos) == 0:
-            raise ValueError("fit() needs at least one demonstration")
-        if augment is not None and self.n_feedback == 0:
-            raise ValueError("feedback augmentation needs a CESN with feedback")
-        sizes = {"context": self.n_context, "feedback": self.n_feedback, "input": self.n_input,
-                 "trajectory": self.n_output, "reference": 2 * (augment == "relabel")}
-        out = []
-        for key, n in sizes.items():
-            if n == 0 and key not in ("context", "trajectory"):
-                out.append(None)
-                continue
-            try:
-                a = np.stack([d[key] for d in demos]).astype(float)
-            except (KeyError, ValueError, TypeError, IndexError) as e:
-                raise ValueError(f"every demonstration needs a {key} of the same length "
-                                 f"({e!r})") from None
-            if a.ndim != 3 or a.shape[-1] != n or not np.isfinite(a).all():
-                raise ValueError(f"every demonstration's {key} must be a finite (T, {n}) "
-                                 f"array for this CESN, got shape {a.shape[1:]}")
-            out.append(a)
-        return out
-
-    # The fixed weights follow from the configuration and its seed; what fit() computed is
-    # stored (its last digits depend on the BLAS's thread count, so it is not refitted), with a
-    # checksum of the regenerated weights: a NumPy whose random stream or eigenvalue solver
-    # differs would otherwise load another reservoir without a word.
-    _FITTED = ("W_out", "c_center", "c_half", "f_center", "f_half")
-    _REGENERATED = ("W_x", "W_c", "W_f", "W_u", "W_b")
-    FORMAT = "darc.CESN/3"
-
-    def checksum(self):
-        """SHA-256 of the weights that the configuration and its seed regenerate."""
-        digest = hashlib.sha256()
-        for name in self._REGENERATED:
-            digest.update(np.ascontiguousarray(getattr(self, name), np.float64).tobytes())
-        return digest.hexdigest()
-
-    def arrays(self):
-        """What save() writes: format, configuration, checksum and the fitted arrays."""
-        if self.W_out is None:
-            raise ValueError("fit() the CESN before saving it")
-        return {"format": np.array(self.FORMAT), "config": np.array(json.dumps(self.config)),
-                "checksum": np.array(self.checksum()),
-                **{name: getattr(self, name) for name in self._FITTED}}
-
     def save(self, path):
-        np.savez(path, **self.arrays())
+        """One .npz file (cesn_arrays); CESN.load reads it back."""
+        np.savez(path, **cesn_arrays(self))
 
-    @classmethod
-    def from_arrays(cls, data, source="the arrays"):
-        """The CESN that arrays() described; a ValueError if they are not such, or if the
-        weights regenerated from the configuration differ from the ones saved."""
+    @staticmethod
+    def load(path):
+        return cesn_from_arrays(ppo_numpy.read_npz(path, "CESN.save"), path)
+
+    @staticmethod
+    def _stack(demos, key, n):
+        """Every demonstration's `key` as one (episodes, T, n) array."""
         try:
-            if str(data["format"]) != cls.FORMAT:
-                raise KeyError(f"format {str(data['format'])!r}, not {cls.FORMAT!r}")
-            cesn = cls(**json.loads(str(data["config"])))
-            shapes = {"W_out": (cesn.n_output, cesn.n_reservoir + 1)}   # the others: as built
-            for name in cls._FITTED:
-                if data[name].shape != shapes.get(name, np.shape(getattr(cesn, name))):
-                    raise ValueError(f"{name} has shape {data[name].shape}")
-                setattr(cesn, name, np.array(data[name], float))
-        except (KeyError, ValueError, TypeError) as e:
-            raise ValueError(f"{source} is not a CESN written by CESN.save ({e})") from None
-        if cesn.checksum() != str(data["checksum"]):
-            raise ValueError(f"{source}: this NumPy regenerates other reservoir weights from the "
-                             "saved configuration than the ones saved (checksum differs); the "
-                             "CESN must be fitted again here")
-        return cesn
-
-    @classmethod
-    def load(cls, path):
-        return cls.from_arrays(ppo_numpy.read_npz(path, "CESN.save"), path)
+            a = np.stack([d[key] for d in demos]).astype(float)
+        except (KeyError, ValueError, TypeError, IndexError):
+            a = np.zeros(0)
+        need(a.ndim == 3 and a.shape[-1] == n and np.isfinite(a).all(), "fit() needs at least "
+             f"one demonstration, each with a finite (T, {n}) {key} of the same length")
+        return a
 
 
 # ---------------------------------------------------------------------------------------
@@ -305,83 +228,61 @@ TASKS = {
 }
 
 
+def kind(task):
+    """A checked task's kind: "tracking" (it has a circle), "obstacle" (reaching around an
+    obstacle) or "reaching"; RECIPES holds the project's settings for each."""
+    return ("tracking" if task["eta_p"] is not None
+            else "reaching" if task["obstacle"] is None else "obstacle")
+
+
 def task_spec(task):
     """A task's dict, checked, from its name (a key of TASKS) or a dict of TASKS' fields.
     A missing or unknown field, or one of the wrong type or shape, is a ValueError naming it.
     The obstacle may also be given as (centre, radius[, sensor])."""
     if isinstance(task, str):
-        if task not in TASKS:
-            raise ValueError(f"unknown task {task!r}: the tasks are {', '.join(TASKS)}, or a "
-                             "dict of their fields (darc.TASKS)")
+        need(task in TASKS, f"unknown task {task!r}: the tasks are {', '.join(TASKS)}, or a "
+                            "dict of their fields (darc.TASKS)")
         task = TASKS[task]
-    if not isinstance(task, dict):
-        raise ValueError(f"a task is a name ({', '.join(TASKS)}) or a dict of TASKS' fields, "
-                         f"got {type(task).__name__}")
-    fields = TASKS["reach"].keys()
+    need(isinstance(task, dict), f"a task is a name ({', '.join(TASKS)}) or a dict of TASKS' "
+                                 f"fields, got {type(task).__name__}")
+    fields = list(TASKS["reach"])
     missing, unknown = [f for f in fields if f not in task], [f for f in task if f not in fields]
-    if missing or unknown:
-        raise ValueError(f"a task's fields are {', '.join(fields)}: "
-                         + "; ".join(f"{what} {', '.join(names)}" for what, names in
-                                     (("missing", missing), ("unknown", unknown)) if names))
+    need(not (missing or unknown), f"a task's fields are {', '.join(fields)}: missing "
+         f"{', '.join(missing) or 'none'}; unknown {', '.join(map(str, unknown)) or 'none'}")
     spec = dict(task)
-
-    def number(name, positive=False, whole=False, optional=False):
-        v = spec[name]
-        if v is None and optional:
-            return
-        ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
-        if not (ok and np.isfinite(v) and (v > 0 or not positive) and (v == int(v) or not whole)):
-            raise ValueError(f"task field {name!r} must be a finite{' positive' * positive}"
-                             f"{' whole' * whole} number{' or None' * optional}, got {v!r}")
-        spec[name] = int(v) if whole else float(v)
-
-    def pair(name):
-        try:
-            v = np.asarray(spec[name], float)
-        except (TypeError, ValueError):
-            v = None
-        if v is None or v.shape != (2,) or not np.all(np.isfinite(v)):
-            raise ValueError(f"task field {name!r} must be two finite numbers, got {spec[name]!r}")
-        spec[name] = tuple(v.tolist())
-
-    for name in ("steps", "k", "demo_steps"):
-        number(name, positive=True, whole=True)
-    for name in ("alpha_d", "beta_s", "bonus"):
-        number(name)
-    if spec["steps"] % spec["k"]:
-        raise ValueError(f"task field 'k' ({spec['k']}) must divide 'steps' ({spec['steps']})")
     tracking = spec["eta_p"] is not None
-    kind = "tracking" if tracking else "reaching"
-    for name in ("eta_p", "center", "radius") if tracking else ("gamma_L", "sector"):
-        if spec[name] is None:    # a tracking task sets eta_p, center, radius; reaching the rest
-            raise ValueError(f"task field {name!r} is None, but a {kind} task needs it")
-    for name in ("gamma_L", "sector") if tracking else ("eta_p", "center", "radius"):
-        if spec[name] is not None:
-            raise ValueError(f"task field {name!r} must be None in a {kind} task "
-                             f"(eta_p {spec['eta_p']!r}), got {spec[name]!r}")
-    if tracking:
-        number("eta_p")
-        number("radius", positive=True)
-        pair("center")
-    else:
-        number("gamma_L")
-        pair("sector")
-        if not spec["sector"][0] < spec["sector"][1]:
-            raise ValueError(f"task field 'sector' must be (low, high) angles with low < high, "
-                             f"got {spec['sector']!r}")
-    obstacle = spec["obstacle"]
-    if obstacle is not None and not isinstance(obstacle, r2d.Obstacle):
-        try:
-            spec["obstacle"] = r2d.Obstacle(*obstacle)
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"task field 'obstacle' must be a reacher2d.Obstacle, (centre, "
-                             f"radius[, sensor]) or None, got {obstacle!r} ({e})") from None
+    for name in fields:
+        v = spec[name]
+        if name in ("steps", "k", "demo_steps"):
+            need(isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v > 0,
+                 f"task field {name!r} must be a positive integer, got {v!r}")
+            spec[name] = int(v)
+        elif name == "obstacle":
+            try:
+                spec[name] = v if v is None or isinstance(v, r2d.Obstacle) else r2d.Obstacle(*v)
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"task field 'obstacle' must be a reacher2d.Obstacle, (centre, "
+                                 f"radius[, sensor]) or None, got {v!r} ({e})") from None
+        elif (name in ("gamma_L", "sector")) == tracking and name in (
+                "gamma_L", "sector", "eta_p", "center", "radius"):
+            need(v is None, f"task field {name!r} must be None in a "
+                            f"{'tracking' if tracking else 'reaching'} task, got {v!r}")
+        else:
+            pair = name in ("center", "sector")
+            try:
+                a = np.asarray(v, float)
+            except (TypeError, ValueError):
+                a = np.array(np.nan)
+            need(not isinstance(v, (bool, str)) and a.shape == ((2,) if pair else ())
+                 and np.all(np.isfinite(a)) and (name != "radius" or a > 0)
+                 and (name != "sector" or a[0] < a[1]),
+                 f"task field {name!r} must be {'two finite numbers' if pair else 'a finite number'}"
+                 f"{' (low < high, degrees)' * (name == 'sector')}"
+                 f"{' > 0' * (name == 'radius')}, got {v!r}")
+            spec[name] = tuple(a.tolist()) if pair else float(a)
+    need(spec["steps"] % spec["k"] == 0,
+         f"task field 'k' ({spec['k']}) must divide 'steps' ({spec['steps']})")
     return spec
-
-
-def is_tracking(task):
-    """True for a tracking task (scored by its circle), False for a reaching one."""
-    return task_spec(task)["eta_p"] is not None
 
 
 def task_json(task):
@@ -405,24 +306,47 @@ ARM_REACH, OFFSET_RANGE = r2d.L1 + r2d.L2, 0.2      # m
 
 def running_reward(task, distance, collision):
     """Eq. 5: R_run = alpha_d r_d + beta_s r_s + r_o (r_s = 1 within 5 mm, r_o = -10 in
-    collision). task: a name or a dict (task_spec)."""
-    task = task_spec(task)
+    collision), for a checked task (task_spec)."""
     return (task["alpha_d"] * distance + task["beta_s"] * (distance < STAY_RADIUS)
             + COLLISION_PENALTY * collision)
 
 
 def terminal_reward(task, final_distance, path_length, mean_error):
     """Reaching: bonus - gamma_L L if the final distance is under 1 cm (else 0); tracking:
-    bonus - eta_p p_e. task: a name or a dict (task_spec)."""
-    task = task_spec(task)
+    bonus - eta_p p_e; for a checked task (task_spec)."""
     if task["eta_p"] is not None:
         return task["bonus"] - task["eta_p"] * mean_error
     reached = final_distance < SUCCESS_RADIUS
     return np.where(reached, task["bonus"] - task["gamma_L"] * path_length, 0.0)
 
 
+# The project's recipe for each kind of task (ours' protocol, measured in docs/research.md):
+# the CESN's ridge (CESN's other defaults), and for DARC and for PPO on torques the TaskEnv
+# options and the PPO settings (every other PPO setting ppo_numpy's default, CleanRL's).
+# Reaching has two decisions per episode: Monte Carlo returns (gamma = lambda = 1), frequent
+# updates and a small initial std around the CESN alone. The obstacle task and tracking
+# (20-60 decisions) keep CleanRL's discounting and GAE; tracking explores least, since the
+# CESN alone already follows the circle.
+_REACH_PPO = dict(rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3,
+                  lr_critic=1e-3)
+RECIPES = {
+    "reaching": dict(cesn=dict(ridge=1.0), darc=dict(
+        env_kw=dict(action="increment", delta=1.0, time_left=True, focus=0.9),
+        ppo_kw=dict(_REACH_PPO, init_log_std=-1.5)), ppo=dict(
+        env_kw=dict(time_left=True, focus=0.75), ppo_kw=dict(_REACH_PPO, init_log_std=-4.0))),
+    # A weaker ridge extrapolates further around the obstacle.
+    "obstacle": dict(cesn=dict(ridge=0.1), darc=dict(
+        env_kw=dict(action="increment", delta=0.25, time_left=True, focus=0.75),
+        ppo_kw=dict(init_log_std=-2.0)), ppo=dict(
+        env_kw=dict(time_left=True, focus=0.75), ppo_kw=dict(init_log_std=-4.0))),
+    "tracking": dict(cesn=dict(ridge=1.0), darc=dict(
+        env_kw=dict(action="offset"), ppo_kw=dict(init_log_std=-3.0)), ppo=dict(
+        env_kw={}, ppo_kw=dict(init_log_std=-1.5))),
+}
+
+
 # ---------------------------------------------------------------------------------------
-# Target sets (paper Fig. 2a) and stage 1 for each task
+# Goals: target sets (paper Fig. 2a), the circle, and the check of goals where they enter
 # ---------------------------------------------------------------------------------------
 DEMO_REGION = ((0.08, 0.18), (-20.0, 110.0))   # radius (m), angle (deg): demonstrated + margin
 
@@ -462,10 +386,8 @@ def circle_goals(task="circle"):
     lowest point, one position per control step (the tip should be there after step t);
     shape (1, steps, 2)."""
     spec = task_spec(task)
-    if spec["eta_p"] is None:
-        raise ValueError("circle_goals needs a tracking task (one with eta_p, center, radius)")
-    steps = spec["steps"]
-    theta = -np.pi / 2 + 2 * np.pi * np.arange(1, steps + 1) / steps
+    need(kind(spec) == "tracking", "circle_goals needs a tracking task (eta_p, center, radius)")
+    theta = -np.pi / 2 + 2 * np.pi * np.arange(1, spec["steps"] + 1) / spec["steps"]
     circle = np.stack([np.cos(theta), np.sin(theta)], -1)
     return (np.asarray(spec["center"]) + spec["radius"] * circle)[None]
 
@@ -479,9 +401,8 @@ def training_targets(obstacle=None):
         train = train[clears(train, obstacle, 0.01)]
         far = polar_grid(np.linspace(0.12, 0.17, 4), np.linspace(25, 70, 16))
         far = far[clears(far, obstacle, 0.01)]
-        if len(train) == 0 or len(far) == 0:
-            raise ValueError(f"the obstacle {obstacle!r} leaves too few demonstration targets "
-                             "clear of it: move it out of the demonstrated sector's core")
+        need(len(train) and len(far), f"the obstacle {obstacle!r} leaves too few demonstration "
+                                      "targets clear of it: move it out of the sector's core")
         train = np.vstack([train, far[np.linspace(0, len(far) - 1, 80 - len(train)).astype(int)]])
         interp = interp[clears(interp, obstacle, 0.01)]
     return train, interp
@@ -492,7 +413,7 @@ def target_sets(task):
     test (the RL module trains and is tested on it, as in the paper) and heldout (never trained
     on), the last two in the task's sector; a tracking task's test is its circle (circle_goals)."""
     spec = task_spec(task)
-    if spec["eta_p"] is not None:
+    if kind(spec) == "tracking":
         return {"test": circle_goals(spec)}
     train, interp = training_targets(spec["obstacle"])
     return {"train": train, "interp": interp,
@@ -500,107 +421,193 @@ def target_sets(task):
             "heldout": extrapolated_targets(64, 1, spec["obstacle"], spec["sector"])}
 
 
+def check_goals(task, goals):
+    """Goals as (n, steps, 2): n static targets (n, 2), or n moving ones (n, steps, 2). A goal
+    out of the arm's reach or inside the obstacle is refused, with its index and (x, y)."""
+    try:
+        given = np.asarray(goals, float)
+    except (TypeError, ValueError):
+        given = None
+    need(given is not None and given.ndim in (2, 3) and len(given)
+         and given.shape[1:] in ((2,), (task["steps"], 2)), f"goals must be numbers of shape "
+         f"(n, 2) or (n, {task['steps']}, 2) with n >= 1 (one target: [[x, y]]), got "
+         f"{repr(goals) if given is None else given.shape}")
+    need(np.all(np.isfinite(given)), "goals must be finite: they hold NaN or inf")
+    points = given.reshape(len(given), -1, 2)
+    r, o = np.linalg.norm(points, axis=-1), task["obstacle"]
+    bad = (r > ARM_REACH) | (r < abs(r2d.L1 - r2d.L2))
+    if o is not None:
+        bad |= np.linalg.norm(points - o.center, axis=-1) < o.radius
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        raise ValueError(f"goal {i} at ({points[i, j, 0]:.4g}, {points[i, j, 1]:.4g}) m is "
+                         f"{'inside the obstacle' if r2d.L1 - r2d.L2 <= r[i, j] <= ARM_REACH else 'out of the arm' + chr(39) + 's reach'}"
+                         f" ({abs(r2d.L1 - r2d.L2)} to {ARM_REACH} m from the base)")
+    return given if given.ndim == 3 else np.repeat(given[:, None], task["steps"], axis=1)
+
+
 def fit_task_cesn(task, seed=0, feedback=True, augment="relabel", **settings):
     """Stage 1: PD demonstrations of the task's training targets (training_targets, with the
     task's obstacle, demo_steps long) -> a CESN with context (the target) and, with feedback,
-    (q, qdot), fitted with `augment` (CESN.fit); settings are CESN's (its defaults otherwise).
-    seed sets the reservoir and the augmentation noise (separate streams of it). task: a name
-    or a dict (task_spec); circle tracking's fields make it reuse the obstacle task's
-    demonstrations."""
+    (q, qdot), fitted with `augment` (CESN.fit). settings are CESN's: by default the recipe of
+    the task's kind (RECIPES), CESN's own defaults otherwise. seed sets the reservoir and the
+    augmentation noise (separate streams of it)."""
     spec = task_spec(task)
     demos = r2d.collect_demonstrations(training_targets(spec["obstacle"])[0], spec["demo_steps"],
                                        spec["obstacle"])
-    cesn = CESN(2, 4 if feedback else 0, 4, seed=seed, **settings)
-    return cesn.fit(demos, augment=augment, seed=seed)
+    settings = {**RECIPES[kind(spec)]["cesn"], **settings}
+    return CESN(2, 4 if feedback else 0, 4, seed=seed, **settings).fit(demos, augment=augment,
+                                                                        seed=seed)
+
+
+# ---------------------------------------------------------------------------------------
+# The vector env of stage 2
+# ---------------------------------------------------------------------------------------
+def env_options(cesn, action=None, delta=None, time_left=False, focus=0.0):
+    """TaskEnv's options for a CESN (or None: PPO on torques), checked and completed, and the
+    observation's size they give."""
+    action = "offset" if cesn is not None and action is None else action
+    need(action in ((None,) if cesn is None else ACTIONS),
+         f"action must be one of {ACTIONS} with a CESN, None without one (the action is the "
+         f"torque), got {action!r}")
+    need((action == "increment") == (delta is not None) and (delta is None or 0 < delta <= 2),
+         f"action='increment' takes a step delta in (0, 2] (and only it does), got "
+         f"action={action!r}, delta={delta!r}")
+    need(0 <= focus < 1, f"focus must be in [0, 1), got {focus!r}")
+    need(cesn is None or (isinstance(cesn, CESN) and cesn.W_out is not None and cesn.n_output == 4
+                          and cesn.n_context == 2 and cesn.n_feedback in (0, 4)),
+         "cesn must be a fitted darc.CESN with context (2), feedback (q, qdot) or none, and "
+         "outputs (tip x, tip y, u1, u2)")
+    options = dict(action=action, delta=delta, time_left=bool(time_left), focus=float(focus))
+    return options, r2d.OBS_DIM + 2 * (action == "increment") + options["time_left"]
 
 
 class TaskEnv:
-    """num_envs arms doing one task, as a vector env that ppo_numpy.PPO.learn accepts.
+    """num_envs arms doing one task: the vector env (Gymnasium's conventions, without it) that
+    ppo_numpy.PPO.learn trains in.
 
     With a CESN (DARC) the action a in [-1, 1]^2 sets the CESN's context as `action` says
-    (ACTIONS; default "offset", where a = 0 is the CESN alone), held for k control steps while
-    the CESN drives the arm with its torque outputs. Without one (the PPO baseline) the action
-    is the torque, held for k steps. The observation is the paper's state [cos q, sin q, q,
-    qdot, p_target, p_tip] (reacher2d's order), plus the offset for "increment" and the share
-    of the episode left (time_left). A decision's reward is the task's reward summed over its
-    k steps. Episodes end at the task's horizon (terminated: it pays the terminal reward
-    there) and, with autoreset, restart at once with a new target (same-step autoreset, the
-    last observation in info["final_obs"], NaN in the rows of envs that go on); without it
-    (evaluate's), the envs wait for reset().
+    (ACTIONS), held for the task's k control steps while the CESN drives the arm; without one
+    (PPO on torques) it is the torque, held for k steps. The observation is the paper's state
+    [cos q, sin q, q, qdot, p_target, p_tip], plus the offset for "increment" and the share of
+    the episode left (time_left). A decision's reward is Eq. 5 summed over its k steps, plus
+    the terminal reward at the horizon (terminated). With autoreset an ended episode restarts
+    at once with a new goal (its last observation in info["final_obs"]); without it
+    (evaluate's), the envs wait for reset(). Training draws each episode's goal uniformly
+    (focus 0, the paper's) or, with focus f, goal g with probability proportional to
+    1 - f s_g, s_g its running success rate. arms: a callable (num_envs, obstacle) -> the arm
+    (default reacher2d.Reacher2DVec; a MuJoCo arm in experiments/checks/)."""
 
-    task: a name or a dict (task_spec). goals: (n, 2) static targets, or (n, steps, 2) moving
-    ones. Training draws one for each episode, uniformly (focus 0, the paper's) or, with focus f
-    in (0, 1), goal g with probability proportional to 1 - f s_g, s_g its running success rate;
-    reset(options={"goal_indices": ...}) sets them (evaluate() runs each goal once). arms: a
-    callable (num_envs, obstacle) -> the vector arm (default reacher2d.Reacher2DVec; any class
-    with its q, qdot, fingertip, reset and step, such as a MuJoCo arm).
-
-    Gymnasium's vector-env conventions without importing Gymnasium: single_observation_space,
-    single_action_space (reacher2d.Box), their batched forms, reset(seed, options),
-    step(actions) -> (obs, reward, terminated, truncated, info), close()."""
-
-    def __init__(self, task, goals, num_envs=16, cesn=None, k=None, seed=0, action=None,
-                 delta=None, time_left=False, focus=0.0, autoreset=True, arms=None):
-        action = "offset" if cesn is not None and action is None else action
-        if action not in ((None,) if cesn is None else ACTIONS):
-            raise ValueError(f"action must be one of {ACTIONS} with a CESN, None without one "
-                             f"(the action is the torque), got {action!r}")
-        stepped = action == "increment"
-        if stepped != (delta is not None) or not (delta is None or 0 < delta <= 2):
-            raise ValueError(f"action='increment' takes a step delta in (0, 2] (and only it "
-                             f"does), got action={action!r}, delta={delta!r}")
-        if not 0 <= focus < 1:
-            raise ValueError(f"focus must be in [0, 1), got {focus!r}")
-        if cesn is not None and not isinstance(cesn, CESN):
-            raise ValueError(f"cesn must be a darc.CESN (or None), got {type(cesn).__name__}")
-        if cesn is not None and (cesn.W_out is None or cesn.n_output != 4 or cesn.n_context != 2
-                                 or cesn.n_feedback not in (0, 4) or cesn.n_input):
-            raise ValueError("cesn must be a fitted CESN with context (2), feedback (q, qdot) or "
-                             "none, no input u, and outputs (tip x, tip y, u1, u2)")
-        self.action, self.delta = action, delta
-        self.time_left, self.focus = bool(time_left), float(focus)
-        self.autoreset = bool(autoreset)
-        self.obs_dim = r2d.OBS_DIM + 2 * (action == "increment") + self.time_left
+    def __init__(self, task, goals, num_envs=16, cesn=None, seed=0, action=None, delta=None,
+                 time_left=False, focus=0.0, autoreset=True, arms=None):
         self.task = task_spec(task)
-        self.steps, self.k = self.task["steps"], k or self.task["k"]
-        if not isinstance(self.k, (int, np.integer)) or self.k < 1 or self.steps % self.k:
-            raise ValueError(f"k={self.k!r} must be a positive divisor of the episode length "
-                             f"{self.steps}")
-        try:
-            given = np.asarray(goals, float)
-        except (TypeError, ValueError):
-            raise ValueError("goals must be an array of numbers of shape (n, 2) or "
-                             f"(n, {self.steps}, 2)") from None
-        if not (given.shape[1:] in ((2,), (self.steps, 2)) and len(given) >= 1):
-            raise ValueError(f"goals must have shape (n, 2) or (n, {self.steps}, 2) with n >= 1, "
-                             f"got {given.shape}")
-        if not np.all(np.isfinite(given)):
-            raise ValueError("goals must be finite: they hold NaN or inf")
-        goals = given if given.ndim == 3 else np.repeat(given[:, None], self.steps, axis=1)
-        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        self.goals = check_goals(self.task, goals)
+        options, self.obs_dim = env_options(cesn, action, delta, time_left, focus)
+        self.action, self.delta = options["action"], options["delta"]
+        self.time_left, self.focus = options["time_left"], options["focus"]
+        need(isinstance(num_envs, (int, np.integer)) and num_envs >= 1,
+             f"num_envs must be a positive integer, got {num_envs!r}")
+        self.steps, self.k, self.num_envs = self.task["steps"], self.task["k"], int(num_envs)
+        self.autoreset = bool(autoreset)
         # The env holds its own reservoir state (a shallow copy shares the CESN's weights), so
         # that evaluating during training does not disturb the training episodes.
-        self.goals, self.cesn, self.num_envs = goals, copy.copy(cesn), int(num_envs)
-        self.rng = ppo_numpy.random_stream(seed, GOALS)
+        self.cesn, self.rng = copy.copy(cesn), ppo_numpy.random_stream(seed, GOALS)
         self.arms = (arms or r2d.Reacher2DVec)(self.num_envs, obstacle=self.task["obstacle"])
-        n, inf = self.num_envs, np.inf
-        self.single_observation_space = r2d.Box(np.full(self.obs_dim, -inf),
-                                                np.full(self.obs_dim, inf))
-        self.single_action_space = r2d.Box(-np.ones(r2d.ACT_DIM), np.ones(r2d.ACT_DIM))
-        self.observation_space = r2d.Box(np.full((n, self.obs_dim), -inf),
-                                         np.full((n, self.obs_dim), inf))
+        n, inf = self.num_envs, np.full(self.obs_dim, np.inf)
+        self.single_observation_space, self.single_action_space = r2d.Box(-inf, inf), r2d.Box(
+            -np.ones(r2d.ACT_DIM), np.ones(r2d.ACT_DIM))
+        self.observation_space = r2d.Box(-np.tile(inf, (n, 1)), np.tile(inf, (n, 1)))
         self.action_space = r2d.Box(-np.ones((n, r2d.ACT_DIM)), np.ones((n, r2d.ACT_DIM)))
-        self.goal_index, self.t = np.zeros(num_envs, int), np.zeros(num_envs, int)
-        self.path_length, self.error_sum = np.zeros(num_envs), np.zeros(num_envs)
-        self.summed_offset = np.zeros((num_envs, 2))    # "increment": the offset o so far
-        self.success_rate = np.zeros(len(goals))
+        self.goal_index, self.t = np.zeros(n, int), np.zeros(n, int)
+        self.path_length, self.error_sum = np.zeros(n), np.zeros(n)
+        self.summed_offset = np.zeros((n, 2))    # "increment": the offset o so far
+        self.success_rate = np.zeros(len(self.goals))
+
+    # -- the method: one decision ---------------------------------------------------------
+    def step(self, action):
+        """One decision in every env: action (num_envs, 2), clipped to [-1, 1], held for k
+        control steps. Returns (obs, reward, terminated, truncated, info)."""
+        a = self._decision(action)               # every k steps the policy acts; for k steps:
+        reward = np.zeros(self.num_envs)
+        for _ in range(self.k):
+            goal = self.goals[self.goal_index, self.t]
+            if self.cesn is None:                # PPO on torques: the action is the torque
+                c, torque = None, a
+            else:                                # DARC: the action sets the CESN's context
+                c = self.context(a, goal)
+                torque = self.cesn_torque(c)
+            hit = self.arms.step(torque)[4]["collision"]                        # the arm
+            distance = np.linalg.norm(self.arms.fingertip - goal, axis=1)
+            reward += running_reward(self.task, distance, hit)                  # Eq. 5
+            self._record(c, distance, hit)
+        return self._end_decision(reward, distance)
+
+    def context(self, a, goal):
+        """The CESN's context for action a (n, 2) while the target is at goal (n, 2)."""
+        return ARM_REACH * a if self.action == "context" else goal + OFFSET_RANGE * a
+
+    def cesn_torque(self, c):
+        """One CESN step in closed loop (Eq. 1-4): context c and feedback (q, qdot) in, its
+        torque outputs (y's last two, clipped to the arm's range) out."""
+        f = np.hstack([self.arms.q, self.arms.qdot]) if self.cesn.n_feedback else None
+        y = self.cesn.readout(self.cesn._advance(self.cesn._drive(c, f)))   # checked already
+        return np.clip(y[:, 2:4], -1.0, 1.0)
+
+    # -- bookkeeping: the decision's input and outputs, autoreset, focus ------------------
+    def _decision(self, action):
+        """The action as the k steps hold it ("increment": the offset it moves to)."""
+        a = np.clip(np.asarray(action, float), -1.0, 1.0)
+        need(a.shape == (self.num_envs, 2) and np.all(np.isfinite(a)),
+             f"action must be finite with shape ({self.num_envs}, 2)")
+        need(np.all(self.t < self.steps), "an episode has ended (autoreset off): call reset()")
+        self._log = {"tips": [], "q": [], "contexts": [], "hits": np.zeros(self.num_envs, int)}
+        if self.action == "increment":
+            self.summed_offset = a = np.clip(self.summed_offset + self.delta * a, -1.0, 1.0)
+        return a
+
+    def _record(self, c, distance, hit):
+        """A control step's path, error, time, collisions, fingertip, joints and context."""
+        tip, log = self.arms.fingertip, self._log
+        self.path_length += np.linalg.norm(tip - self._last_tip, axis=1)
+        self._last_tip = tip
+        self.error_sum += distance
+        self.t += 1
+        log["hits"] += hit
+        log["tips"].append(tip)
+        log["q"].append(self.arms.q)
+        if c is not None:
+            log["contexts"].append(c)
+
+    def _end_decision(self, reward, distance):
+        """The terminal reward, info and, with autoreset, the next episodes' start."""
+        done = self.t >= self.steps
+        reward[done] += terminal_reward(self.task, distance, self.path_length,
+                                        self.error_sum / self.steps)[done]
+        log = self._log
+        info = {"distance": distance, "collision_steps": log["hits"],
+                "tips": np.array(log["tips"]), "q": np.array(log["q"]),
+                "contexts": np.array(log["contexts"]), "path_length": self.path_length.copy()}
+        obs = self._obs()
+        if done.any() and self.autoreset:
+            # An exponential average over each goal's episodes, rate 0.2 per episode; a goal
+            # can end several at once (m of them, s successful): rate <- 0.8^m rate + ... s / m.
+            n = len(self.goals)
+            ended = np.bincount(self.goal_index[done], minlength=n)
+            solved = np.bincount(self.goal_index[done], distance[done] < SUCCESS_RADIUS, n)
+            keep = 0.8 ** ended
+            self.success_rate = (keep * self.success_rate
+                                 + (1 - keep) * solved / np.maximum(ended, 1))
+            info["final_obs"] = np.where(done[:, None], obs, np.nan)
+            self._start(done, self._draw(int(done.sum())))
+            obs = self._obs()
+        return obs, reward, done, np.zeros(self.num_envs, bool), info
 
     def _start(self, mask, goal_indices):
         """Start new episodes in the envs of mask, at the given goals."""
         self.goal_index[mask], self.t[mask], self.summed_offset[mask] = goal_indices, 0, 0.0
         self.arms.reset(options={"target": self.goals[self.goal_index, 0], "reset_mask": mask})
         self.path_length[mask], self.error_sum[mask] = 0.0, 0.0
+        self._last_tip = self.arms.fingertip
         if self.cesn is not None:
             self.cesn.x[mask] = 0.0
 
@@ -619,103 +626,45 @@ class TaskEnv:
         parts += [(1.0 - self.t / self.steps)[:, None]] * self.time_left
         return np.hstack(parts)
 
-    def context(self, a, goal):
-        """The CESN's context for action a (n, 2) while the target is at goal (n, 2)."""
-        return ARM_REACH * a if self.action == "context" else goal + OFFSET_RANGE * a
-
     def reset(self, seed=None, options=None):
         """Start every env: options={"goal_indices": (num_envs,) ints} sets their goals (by
         default drawn as in training). Returns (obs, {})."""
         options = dict(options or {})
         goal_indices = options.pop("goal_indices", None)
-        if options:
-            raise ValueError(f"reset takes only options['goal_indices'], got {sorted(options)}")
+        need(not options, f"reset takes only options['goal_indices'], got {sorted(options)}")
         if seed is not None:
             self.rng = ppo_numpy.random_stream(seed, GOALS)
         if self.cesn is not None:
             self.cesn.reset(self.num_envs)
-        if goal_indices is None:
-            goal_indices = self._draw(self.num_envs)
-        goal_indices = np.asarray(goal_indices)
-        if (goal_indices.shape != (self.num_envs,) or goal_indices.dtype.kind not in "iu"
-                or not np.all((0 <= goal_indices) & (goal_indices < len(self.goals)))):
-            raise ValueError(f"goal_indices must be {self.num_envs} integers in "
-                             f"[0, {len(self.goals)}), got {goal_indices.tolist()}")
+        goal_indices = np.asarray(self._draw(self.num_envs) if goal_indices is None
+                                  else goal_indices)
+        need(goal_indices.shape == (self.num_envs,) and goal_indices.dtype.kind in "iu"
+             and np.all((0 <= goal_indices) & (goal_indices < len(self.goals))),
+             f"goal_indices must be {self.num_envs} integers in [0, {len(self.goals)}), got "
+             f"{goal_indices.tolist()}")
         self._start(np.ones(self.num_envs, bool), goal_indices)
         return self._obs(), {}
 
     def close(self):
         """Gymnasium's close(): nothing to release."""
 
-    def step(self, action):
-        """One decision in every env: action (num_envs, 2), clipped to [-1, 1], held for k
-        control steps. Returns (obs, reward, terminated, truncated, info)."""
-        a = np.clip(np.asarray(action, float), -1.0, 1.0)
-        if a.shape != (self.num_envs, 2) or not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite with shape ({self.num_envs}, 2)")
-        if np.any(self.t >= self.steps):
-            raise ValueError("an episode has ended (autoreset off): call reset() first")
-        if self.action == "increment":
-            self.summed_offset = a = np.clip(self.summed_offset + self.delta * a, -1.0, 1.0)
-        reward, hits = np.zeros(self.num_envs), np.zeros(self.num_envs, int)
-        tips, qs, contexts = [], [], []
-        for _ in range(self.k):
-            goal = self.goals[self.goal_index, self.t]
-            if self.cesn is None:
-                torque = a
-            else:   # the CESN's outputs are (fingertip, torque); it takes no input u here
-                contexts.append(self.context(a, goal))
-                f = np.hstack([self.arms.q, self.arms.qdot]) if self.cesn.n_feedback else None
-                torque = np.clip(self.cesn.step(contexts[-1], f)[:, 2:4], -1.0, 1.0)
-            before = self.arms.fingertip
-            _, _, _, _, info = self.arms.step(torque)
-            tip, hit = self.arms.fingertip, info["collision"]
-            distance = np.linalg.norm(tip - goal, axis=1)
-            self.path_length += np.linalg.norm(tip - before, axis=1)
-            self.error_sum += distance
-            self.t += 1
-            reward += running_reward(self.task, distance, hit)
-            hits += hit
-            tips.append(tip)
-            qs.append(self.arms.q)
-        done = self.t >= self.steps
-        reward[done] += terminal_reward(self.task, distance, self.path_length,
-                                        self.error_sum / self.steps)[done]
-        info = {"distance": distance, "collision_steps": hits, "tips": np.array(tips),
-                "q": np.array(qs), "contexts": np.array(contexts),
-                "path_length": self.path_length.copy()}
-        obs = self._obs()
-        if done.any() and self.autoreset:
-            # An exponential average over each goal's episodes, rate 0.2 per episode; a goal
-            # can end several at once (m of them, s successful): rate <- 0.8^m rate + ... s / m.
-            n = len(self.goals)
-            ended = np.bincount(self.goal_index[done], minlength=n)
-            solved = np.bincount(self.goal_index[done], distance[done] < SUCCESS_RADIUS, n)
-            keep = 0.8 ** ended
-            self.success_rate = (keep * self.success_rate
-                                 + (1 - keep) * solved / np.maximum(ended, 1))
-            info["final_obs"] = np.where(done[:, None], obs, np.nan)
-            self._start(done, self._draw(int(done.sum())))
-            obs = self._obs()
-        return obs, reward, done, np.zeros(self.num_envs, bool), info
-
 
 # ---------------------------------------------------------------------------------------
 # Evaluation, beside the PD controller, and stage 2's training
 # ---------------------------------------------------------------------------------------
 def zero_action(obs):
-    """The action 0 in every env. With a CESN and the "offset" action (TaskEnv's default) it is
-    the CESN alone, its context the target at every step; without a CESN, zero torque."""
+    """The action 0 in every env. With a CESN and the "offset" or "increment" action it is the
+    CESN alone, its context the target at every step; without a CESN, zero torque."""
     return np.zeros((len(obs), r2d.ACT_DIM))
 
 
-def evaluate(policy, task, goals, cesn=None, k=None, env_kw=None):
+def evaluate(policy, task, goals, cesn=None, env_kw=None, arms=None):
     """Run one episode per goal with policy(obs) -> actions (n, 2): a trained agent's mean
     action (agent.act), or zero_action for the CESN alone. env_kw: TaskEnv's options. Returns
     per-episode arrays: final_distance, path_length, collision_steps, the fingertip and joint
     paths (n, steps + 1, 2), and with a CESN the contexts (n, steps, 2)."""
-    env = TaskEnv(task, goals, num_envs=len(goals), cesn=cesn, k=k, **(env_kw or {}),
-                  autoreset=False)
+    env = TaskEnv(task, goals, num_envs=len(goals), cesn=cesn, autoreset=False, arms=arms,
+                  **(env_kw or {}))
     obs, _ = env.reset(options={"goal_indices": np.arange(len(goals))})
     paths, qs, contexts = [env.arms.fingertip[None]], [env.arms.q[None]], []
     collisions = np.zeros(len(goals), int)
@@ -734,14 +683,16 @@ def evaluate(policy, task, goals, cesn=None, k=None, env_kw=None):
 
 
 def evaluate_pd(task, goals, arms=None):
-    """The PD controller (ground truth) on every goal, in evaluate()'s format. task: a name or
-    a dict (task_spec); arms: TaskEnv's (the simulator)."""
+    """The PD controller (ground truth) on every goal (check_goals' shapes), in evaluate()'s
+    format. arms: TaskEnv's (the simulator)."""
     spec = task_spec(task)
-    demos = r2d.collect_demonstrations(goals, spec["steps"], spec["obstacle"], arms=arms)
+    goals = check_goals(spec, goals)
+    static = np.all(goals == goals[:, :1], axis=(1, 2))
+    targets = goals[:, 0] if static.all() else goals
+    demos = r2d.collect_demonstrations(targets, spec["steps"], spec["obstacle"], arms=arms)
     home = r2d.forward_kinematics(np.array(r2d.HOME_Q))
     paths = np.stack([np.vstack([home, d["trajectory"][:, :2]]) for d in demos])
-    goal = np.asarray(goals, float).reshape(len(goals), -1, 2)
-    return {"final_distance": np.linalg.norm(paths[:, -1] - goal[:, -1], axis=1),
+    return {"final_distance": np.linalg.norm(paths[:, -1] - goals[:, -1], axis=1),
             "path_length": np.linalg.norm(np.diff(paths, axis=1), axis=2).sum(1),
             "collision_steps": np.array([d["collisions"].sum() for d in demos]),
             "paths": paths, "q": np.stack([d["q"] for d in demos])}
@@ -753,16 +704,15 @@ def successes(result):
 
 
 def radial_errors(paths, task):
-    """A tracking task's error at every step, | |p - centre| - radius | with its circle's
-    centre and radius, for paths (n, steps + 1, 2) from the start: (n, steps)."""
+    """A tracking task's error at every step, | |p - centre| - radius |, for paths
+    (n, steps + 1, 2) from the start: (n, steps)."""
     spec = task_spec(task)
-    if spec["eta_p"] is None:
-        raise ValueError("radial_errors needs a tracking task (one with eta_p, center, radius)")
+    need(kind(spec) == "tracking", "radial_errors needs a tracking task (eta_p, center, radius)")
     paths = np.asarray(paths, float)
-    if paths.ndim != 3 or paths.shape[1:] != (spec["steps"] + 1, 2):
-        raise ValueError(f"paths must have shape (n, {spec['steps'] + 1}, 2), got {paths.shape}")
-    centre = np.asarray(spec["center"])
-    return np.abs(np.linalg.norm(paths[:, 1:] - centre, axis=-1) - spec["radius"])
+    need(paths.ndim == 3 and paths.shape[1:] == (spec["steps"] + 1, 2),
+         f"paths must have shape (n, {spec['steps'] + 1}, 2), got {paths.shape}")
+    return np.abs(np.linalg.norm(paths[:, 1:] - np.asarray(spec["center"]), axis=-1)
+                  - spec["radius"])
 
 
 def tracking_error(result, task):
@@ -770,83 +720,45 @@ def tracking_error(result, task):
     return float(radial_errors(result["paths"], task).mean())
 
 
-def train(task, goals, episodes, cesn=None, k=None, seed=0, num_envs=64, env_kw=None,
-          ppo_kw=None, callback=None, log_every=5):
-    """Stage 2: PPO on the task for `episodes` episodes (rounded down to whole PPO updates, at
-    least one), DARC if cesn is given, else PPO on torques. env_kw goes to TaskEnv, ppo_kw to
-    ppo_numpy.PPO (whose defaults are CleanRL's); callback(agent, entry) to PPO.learn. Returns
-    the trained Model (its PPO agent is model.agent) and the history (one entry per PPO
-    update)."""
-    if not (isinstance(episodes, (int, np.integer)) and episodes >= 1):
-        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
-    env = TaskEnv(task, goals, num_envs=num_envs, cesn=cesn, k=k, seed=seed, **(env_kw or {}))
-    agent = ppo_numpy.PPO(env.obs_dim, r2d.ACT_DIM, seed=seed, **(ppo_kw or {}))
-    history = agent.learn(env, episodes * (env.steps // env.k), callback=callback,
-                          log_every=log_every, seed=seed)
-    return Model(agent, task, cesn, k, env_kw), history
+def score(result, task):
+    """A result's score by the task's kind: successes within 1 cm (reaching), or the mean
+    tracking error in m (tracking)."""
+    spec = task_spec(task)
+    return tracking_error(result, spec) if kind(spec) == "tracking" else successes(result)
 
 
-class Model:
-    """A trained stage-2 model with everything it runs with: the PPO agent, the task (its
-    dict), the decision period k, TaskEnv's options and the CESN (None: PPO on torques).
-    save() writes all of it to one file, load_model() reads it back; evaluate(goals) needs no
-    other argument."""
-
-    FORMAT = "darc.Model/1"
-
-    def __init__(self, agent, task, cesn=None, k=None, env_kw=None):
-        # A one-arm env checks the options against the task and the CESN, and resolves them.
-        env = TaskEnv(task, np.zeros((1, 2)), num_envs=1, cesn=cesn, k=k, **(env_kw or {}))
-        if (agent.obs_dim, agent.act_dim) != (env.obs_dim, r2d.ACT_DIM):
-            raise ValueError(f"the agent observes {agent.obs_dim} and acts on {agent.act_dim} "
-                             f"numbers; with these options TaskEnv gives {env.obs_dim} and 2")
-        self.agent, self.task, self.cesn, self.k = agent, env.task, cesn, env.k
-        self.options = {"action": env.action, "delta": env.delta, "time_left": env.time_left,
-                        "focus": env.focus}
-
-    def act(self, obs):
-        """The policy's mean action (PPO.act)."""
-        return self.agent.act(obs)
-
-    def evaluate(self, goals, arms=None, **options):
-        """evaluate()'s dict for this model on goals. options (k and TaskEnv's) may repeat the
-        file's; one that contradicts it is a ValueError. arms: TaskEnv's (the simulator)."""
-        saved = {"k": self.k, **self.options}
-        unknown = sorted(set(options) - set(saved))
-        if unknown:
-            raise ValueError(f"unknown option {', '.join(unknown)}: a model's options are "
-                             f"{', '.join(saved)}")
-        clash = {key: value for key, value in options.items() if saved[key] != value}
-        if clash:
-            raise ValueError(f"this model runs with {saved}; {clash} contradicts it")
-        return evaluate(self.act, self.task, goals, cesn=self.cesn, k=self.k,
-                        env_kw={**self.options, "arms": arms})
-
-    def save(self, path):
-        """One .npz file: the task, k, the options, the agent's and the CESN's arrays (NumPy
-        adds .npz to a path without it)."""
-        parts = [("agent.", self.agent.arrays())]
-        if self.cesn is not None:
-            parts.append(("cesn.", self.cesn.arrays()))
-        task = json.dumps(task_json(self.task))
-        np.savez(path, format=np.array(self.FORMAT), task=np.array(task),
-                 options=np.array(json.dumps({"k": self.k, **self.options})),
-                 **{prefix + name: a for prefix, arrays in parts for name, a in arrays.items()})
+def train(task, goals, episodes, cesn=None, seed=0, num_envs=64, env_kw=None, ppo_kw=None,
+          callback=None, log_every=5):
+    """Stage 2: PPO on the task for `episodes` episodes (PPO trains whole updates: at least
+    one, the rest rounded down, which it says), DARC if cesn is given, else PPO on torques.
+    env_kw (TaskEnv's options) and ppo_kw (ppo_numpy.PPO's settings, its defaults CleanRL's)
+    default to the recipe of the task's kind (RECIPES); a dict given replaces the recipe's.
+    callback(agent, entry) goes to PPO.learn. Returns the trained Model (its PPO agent is
+    model.agent) and the history (one entry per PPO update)."""
+    need(isinstance(episodes, (int, np.integer)) and episodes >= 1,
+         f"episodes must be a positive integer, got {episodes!r}")
+    spec = task_spec(task)
+    recipe = RECIPES[kind(spec)]["ppo" if cesn is None else "darc"]
+    env_kw = recipe["env_kw"] if env_kw is None else env_kw
+    ppo_kw = recipe["ppo_kw"] if ppo_kw is None else ppo_kw
+    env = TaskEnv(spec, goals, num_envs=num_envs, cesn=cesn, seed=seed, **env_kw)
+    agent = ppo_numpy.PPO(env.obs_dim, r2d.ACT_DIM, seed=seed, **ppo_kw)
+    decisions = env.steps // env.k
+    trained = whole_episodes(agent, episodes, decisions, num_envs)
+    if trained != episodes:
+        print(f"train: {trained} episodes, not {episodes}: PPO trains whole updates of "
+              f"{agent.rollout_steps} decisions", flush=True)
+    history = agent.learn(env, episodes * decisions, callback=callback, log_every=log_every,
+                          seed=seed)
+    return Model(agent, spec, cesn, env_kw), history
 
 
-def load_model(path):
-    """A Model from its file (Model.save), with its task, options, agent and CESN."""
-    data = ppo_numpy.read_npz(path, "Model.save")
-    part = lambda prefix: {k[len(prefix):]: v for k, v in data.items() if k.startswith(prefix)}
-    try:
-        if str(data["format"]) != Model.FORMAT:
-            raise KeyError(f"format {str(data['format'])!r}, not {Model.FORMAT!r}")
-        task, options = json.loads(str(data["task"])), json.loads(str(data["options"]))
-    except (KeyError, ValueError) as e:
-        raise ValueError(f"{path} is not a file written by Model.save ({e})") from None
-    agent = ppo_numpy.PPO.from_arrays(part("agent."), path)
-    cesn = CESN.from_arrays(part("cesn."), path) if "cesn.format" in data else None
-    return Model(agent, task, cesn, options.pop("k"), options)
+def whole_episodes(agent, episodes, decisions, num_envs):
+    """The episodes PPO.learn ends when asked for `episodes` of `decisions` decisions in
+    num_envs envs: its whole updates (PPO.rollout_plan), each env's whole episodes in them."""
+    per_env = max(1, agent.rollout_steps // num_envs)
+    updates = max(1, episodes * decisions // (per_env * num_envs))
+    return num_envs * (updates * per_env // decisions)
 
 
 # ---------------------------------------------------------------------------------------
@@ -862,7 +774,7 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
                     candidates=None, init_std=0.5, env_kw=None, hold=None):
     """The cross-entropy method per goal over `phases` piecewise-constant DARC actions (each held
     for an equal share of the episode's decisions, or for `hold` decisions, a = 0 after them),
-    scored by the final distance (circle: the mean tracking error) plus 1 m per collision step.
+    scored by the final distance (tracking: the mean tracking error) plus 1 m per collision step.
 
     Not a policy: it sees every goal's outcome, so it measures what a few held actions get from
     this CESN (a yardstick for stage 2, not a bound: a policy that acts at every decision and
@@ -873,26 +785,22 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
     "rollouts" per goal."""
     spec = task_spec(task)
     decisions = spec["steps"] // spec["k"]
-    if hold is None:
-        if not (isinstance(phases, int) and phases >= 1 and decisions % phases == 0):
-            raise ValueError(f"phases must be a positive divisor of the {decisions} decisions")
-        hold = decisions // phases
-    if not (isinstance(phases, int) and phases >= 1 and isinstance(hold, int)
-            and 1 <= hold <= decisions // phases):
-        raise ValueError(f"need phases >= 1 held for hold >= 1 decisions, at most the "
-                         f"{decisions} decisions in all")
-    if population < 2 or iterations < 1 or not init_std > 0:
-        raise ValueError("need population >= 2, iterations >= 1 and init_std > 0")
+    hold = decisions // phases if hold is None and isinstance(phases, int) and phases else hold
+    need(isinstance(phases, int) and phases >= 1 and isinstance(hold, int)
+         and 1 <= hold <= decisions // phases,
+         f"need phases >= 1 held for hold >= 1 decisions, at most the {decisions} decisions "
+         "in all (phases alone: a divisor of them)")
+    need(population >= 2 and iterations >= 1 and init_std > 0,
+         "need population >= 2, iterations >= 1 and init_std > 0")
     if candidates is not None:
         candidates = np.clip(np.asarray(candidates, float), -1.0, 1.0)
-        if candidates.ndim != 3 or candidates.shape[1:] != (phases, 2):
-            raise ValueError(f"candidates must have shape (m, {phases}, 2)")
+        need(candidates.ndim == 3 and candidates.shape[1:] == (phases, 2),
+             f"candidates must have shape (m, {phases}, 2)")
     env_kw, goals = {"action": "offset", **(env_kw or {})}, np.asarray(goals, float)
     n, rng = len(goals), np.random.default_rng(seed)
     mean = np.zeros((n, phases, 2))
     if env_kw["action"] == "context":
-        if goals.ndim != 2:
-            raise ValueError("the search with action='context' needs static goals (n, 2)")
+        need(goals.ndim == 2, "the search with action='context' needs static goals (n, 2)")
         mean[:] = goals[:, None] / ARM_REACH
     std = np.full((n, phases, 2), float(init_std))
     best_plan, best_score, rollouts = mean.copy(), np.full(n, np.inf), 0
@@ -909,25 +817,117 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
             noise[:, 0] = 0.0     # the mean itself (at first, the CESN alone) stays a candidate
             plans = np.clip(mean[:, None] + std[:, None] * noise, -1.0, 1.0)
         m = plans.shape[1]
-        out = evaluate(play(plans.reshape(n * m, phases, 2)), task, np.repeat(goals, m, axis=0),
+        out = evaluate(play(plans.reshape(n * m, phases, 2)), spec, np.repeat(goals, m, axis=0),
                        cesn=cesn, env_kw=env_kw)
-        miss = (radial_errors(out["paths"], spec).mean(1) if spec["eta_p"] is not None
+        miss = (radial_errors(out["paths"], spec).mean(1) if kind(spec) == "tracking"
                 else out["final_distance"])
-        score = (miss + 1.0 * out["collision_steps"]).reshape(n, m)
+        total = (miss + 1.0 * out["collision_steps"]).reshape(n, m)
         rollouts += m
-        order = np.argsort(score, axis=1)
+        order = np.argsort(total, axis=1)
         i = order[:, 0]
-        better = score[np.arange(n), i] < best_score
-        best_plan[better], best_score[better] = plans[better, i[better]], score[better, i[better]]
+        better = total[np.arange(n), i] < best_score
+        best_plan[better], best_score[better] = plans[better, i[better]], total[better, i[better]]
         elite = np.take_along_axis(plans, order[:, :max(2, m // 4), None, None], axis=1)
         mean, std = elite.mean(axis=1), elite.std(axis=1) + 0.02    # a floor keeps it searching
-    result = evaluate(play(best_plan), task, goals, cesn=cesn, env_kw=env_kw)
+    result = evaluate(play(best_plan), spec, goals, cesn=cesn, env_kw=env_kw)
     return {**result, "plan": best_plan, "rollouts": rollouts}
 
 
-if __name__ == "__main__":     # the reproduction's command line (experiments/reproduce.py)
+# ---------------------------------------------------------------------------------------
+# The model file: a trained model, its task, options and CESN, in one .npz
+# ---------------------------------------------------------------------------------------
+class Model:
+    """A trained stage-2 model with everything it runs with: the PPO agent, the task (its dict,
+    with k), TaskEnv's options and the CESN (None: PPO on torques). save() writes it to one
+    file, load_model() reads it back; evaluate(goals) needs no other argument."""
+
+    FORMAT = "darc.Model/2"
+
+    def __init__(self, agent, task, cesn=None, options=None):
+        self.task = task_spec(task)
+        options, obs_dim = env_options(cesn, **(options or {}))
+        need((agent.obs_dim, agent.act_dim) == (obs_dim, r2d.ACT_DIM),
+             f"the agent observes {agent.obs_dim} and acts on {agent.act_dim} numbers; with "
+             f"these options TaskEnv gives {obs_dim} and {r2d.ACT_DIM}")
+        self.agent, self.cesn, self.options = agent, cesn, options
+
+    def act(self, obs):
+        """The policy's mean action (PPO.act)."""
+        return self.agent.act(obs)
+
+    def evaluate(self, goals, arms=None):
+        """evaluate()'s dict for this model on goals; arms: TaskEnv's (the simulator)."""
+        return evaluate(self.act, self.task, goals, self.cesn, self.options, arms)
+
+    def save(self, path):
+        """One .npz file: the task, TaskEnv's options, the agent's arrays and the CESN's
+        (cesn_arrays). NumPy adds .npz to a path without it."""
+        parts = [("agent.", self.agent.arrays())]
+        if self.cesn is not None:
+            parts.append(("cesn.", cesn_arrays(self.cesn)))
+        np.savez(path, format=np.array(self.FORMAT), task=np.array(json.dumps(task_json(
+            self.task))), options=np.array(json.dumps(self.options)),
+            **{prefix + k: v for prefix, arrays in parts for k, v in arrays.items()})
+
+
+def load_model(path):
+    """A Model from its file (Model.save), with its task, options, agent and CESN."""
+    data = ppo_numpy.read_npz(path, "Model.save")
+    part = lambda prefix: {k[len(prefix):]: v for k, v in data.items() if k.startswith(prefix)}
     try:
-        from experiments import reproduce
+        need(str(data["format"]) == Model.FORMAT, f"format {str(data['format'])!r}, not "
+                                                  f"{Model.FORMAT!r}")
+        task, options = json.loads(str(data["task"])), json.loads(str(data["options"]))
+    except (KeyError, ValueError) as e:
+        raise ValueError(f"{path} is not a file written by Model.save ({e})") from None
+    cesn = cesn_from_arrays(part("cesn."), path) if "cesn.config" in data else None
+    return Model(ppo_numpy.PPO.from_arrays(part("agent."), path), task, cesn, options)
+
+
+# A CESN's file keeps what fit() computed (its last digits depend on the BLAS's thread count, so
+# it is not refitted) and the configuration that regenerates the fixed weights, with their
+# checksum: a NumPy whose random stream or eigenvalue solver differs would otherwise load
+# another reservoir without a word.
+CESN_FITTED = ("W_out", "c_center", "c_half", "f_center", "f_half")
+CESN_FORMAT = "darc.CESN/4"
+
+
+def cesn_checksum(cesn):
+    """SHA-256 of the weights that a CESN's configuration and its seed regenerate."""
+    digest = hashlib.sha256()
+    for w in (cesn.W_x, cesn.W_c, cesn.W_f, cesn.W_b):
+        digest.update(np.ascontiguousarray(w, np.float64).tobytes())
+    return digest.hexdigest()
+
+
+def cesn_arrays(cesn):
+    """A fitted CESN as arrays: format, configuration, checksum and the fitted arrays."""
+    need(cesn.W_out is not None, "fit() the CESN before saving it")
+    return {"format": np.array(CESN_FORMAT), "config": np.array(json.dumps(cesn.config)),
+            "checksum": np.array(cesn_checksum(cesn)), **{k: getattr(cesn, k) for k in CESN_FITTED}}
+
+
+def cesn_from_arrays(data, source):
+    """The CESN that cesn_arrays() described: a ValueError if they are not such, or if this
+    NumPy regenerates other weights from the configuration than the ones saved."""
+    try:
+        need(str(data["format"]) == CESN_FORMAT, f"format {str(data['format'])!r}")
+        cesn = CESN(**json.loads(str(data["config"])))
+        for k in CESN_FITTED:
+            shape = (cesn.n_output, cesn.n_reservoir + 1) if k == "W_out" else getattr(cesn, k).shape
+            need(data[k].shape == shape, f"{k} has shape {data[k].shape}")
+            setattr(cesn, k, np.array(data[k], float))
+    except (KeyError, ValueError, TypeError) as e:
+        raise ValueError(f"{source} holds no CESN written by CESN.save ({e})") from None
+    need(cesn_checksum(cesn) == str(data["checksum"]), f"{source}: this NumPy regenerates other "
+         "reservoir weights from the saved configuration than the ones saved (checksum "
+         "differs); fit the CESN again here")
+    return cesn
+
+
+if __name__ == "__main__":     # the reproduction's command line (experiments/runner/reproduce.py)
+    try:
+        from experiments.runner import reproduce
     except ModuleNotFoundError:
         raise SystemExit("python darc.py runs the reproduction in the project's experiments/ "
                          "folder; copied alone, darc.py is a module: import darc") from None

@@ -10,28 +10,24 @@ Single file, imports only numpy, so it can be copied alone into another project.
     grads = agent.gradients()                         # {"actor", "log_std", "critic"}
     agent.apply_gradients()                           # clip the norm, then Adam
 
-The algorithm is Schulman et al. (2017), in three readings chosen by flags of PPO:
-  CleanRL's (the defaults): orthogonal initialisation, a learned state-independent log std
-      (init_log_std), GAE (returns="gae"), per-minibatch advantage normalisation, the
-      gradient's norm clipped over both networks together (max_grad_norm), running
-      observation normalisation (normalize_obs), rewards scaled by the std of a running
-      discounted return and clipped at +-10 (scale_rewards), linear learning-rate annealing
-      (anneal_lr), torch.optim.Adam's update (Adam); the value loss is not clipped. Where it
-      differs: two Adams, so that the actor and the critic can have their own rates (CleanRL
-      has one at one rate: with lr_actor = lr_critic they are the same), no clip of the value
-      loss (CleanRL's clip_vloss), and V(final obs) bootstraps a truncated episode (CleanRL
-      takes a truncation for a termination).
-  Spinning Up's: returns="rewards_to_go" (the critic fits discounted returns) and target_kl
-      (an update's policy steps stop early on the approximate KL).
+The algorithm is Schulman et al. (2017), in two readings chosen by flags of PPO:
+  CleanRL's (the defaults): orthogonal initialisation, a learned state-independent log std,
+      GAE, per-minibatch advantage normalisation, the gradient's norm clipped over both
+      networks together, running observation normalisation, rewards scaled by the std of a
+      running discounted return and clipped at +-10, linear learning-rate annealing and
+      torch.optim.Adam's update. Where it differs: two Adams, so that the actor and the critic
+      can have their own rates (CleanRL has one: with lr_actor = lr_critic they are the same),
+      no clip of the value loss (CleanRL's clip_vloss), and V(final obs) bootstraps a truncated
+      episode (CleanRL takes a truncation for a termination).
   PPO-PyTorch's (nikhilbarhate99): returns="normalized_mc" (standardised Monte Carlo returns,
       A = return - V from the critic at each step), fixed_std with its schedule std_decay
       instead of a learned std, and tanh_mean (a tanh on the policy's mean). Where it differs:
       orthogonal initial weights (PPO-PyTorch: torch's default), the std lowered only between
       rollouts (PPO-PyTorch's schedule can land inside one), an env's observations and
       returns kept in float64.
-experiments/ppo_vs_torch.py checks one full update of each reading against PyTorch.
-The other settings (sizes, epochs, minibatches, learning rates, dtype, ...) are numbers that
-any reading sets; PPO's docstring gives each.
+experiments/checks/ppo_vs_torch.py checks one full update of each reading against PyTorch.
+Spinning Up's reading (rewards-to-go, a KL stop) is a subclass beside the one study that uses
+it, experiments/studies/sweep_stage2.py. PPO's docstring gives every setting.
 """
 import json
 import time
@@ -43,10 +39,9 @@ LOG_2PI = np.log(2 * np.pi)
 
 
 def random_stream(seed, k):
-    """Stream k of a seed: a generator of SeedSequence(seed).spawn(k + 1)[k], independent of
-    every other stream of the seed and of default_rng(seed) itself. PPO draws its initial
-    weights from stream 0 and its samples (actions, minibatch orders) from stream 1, so that
-    one changes without moving the other; darc.py takes streams 2 to 4."""
+    """Stream k of a seed (SeedSequence(seed).spawn(k + 1)[k]), independent of its other streams
+    and of default_rng(seed): PPO's initial weights are stream 0, its samples (actions,
+    minibatch orders) stream 1, so that one changes without moving the other; darc.py's 2-4."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(k,)))
 
 
@@ -189,13 +184,13 @@ def compute_gae(rewards, values, next_values, episode_end, gamma, lam):
 
 
 # ---------------------------------------------------------------------------------------
-# Environments: one, a list, or a vector env
+# One env or a list of them as a vector env
 # ---------------------------------------------------------------------------------------
 class ListVecEnv:
-    """Steps a list of Gymnasium-style environments together, following Gymnasium's vector-env
-    convention with same-step autoreset: a finished episode is reset at once, the returned
-    observation is the new episode's first one, and info["final_obs"][i] holds the last
-    observation of the episode that ended (rows of other environments are NaN)."""
+    """A list of Gymnasium-style envs stepped together, so that learn() takes a student's own
+    env (or a list) as it takes a vector env such as darc.TaskEnv. Gymnasium's same-step
+    autoreset: a finished episode is reset at once, the returned observation is the new
+    episode's first, and info["final_obs"][i] holds the one it ended with (other rows NaN)."""
 
     def __init__(self, envs):
         self.envs, self.num_envs = list(envs), len(envs)
@@ -221,13 +216,6 @@ class ListVecEnv:
                 np.array(term, bool), np.array(trunc, bool), info)
 
 
-def as_vector_env(env):
-    """A vector env (has num_envs) as it is; a list of envs or one env wrapped in ListVecEnv."""
-    if hasattr(env, "num_envs"):
-        return env
-    return ListVecEnv(env if isinstance(env, (list, tuple)) else [env])
-
-
 # ---------------------------------------------------------------------------------------
 # PPO
 # ---------------------------------------------------------------------------------------
@@ -246,8 +234,6 @@ class PPO:
       vf_coef         value loss coefficient                                [0.5, 1]
       lr_actor        Adam learning rate of the actor (and log std)         [1e-5, 1e-3]
       lr_critic       Adam learning rate of the critic                      [1e-5, 1e-3]
-                      (CleanRL steps one Adam at one rate over both networks; with equal
-                      rates the two Adams here are the same, as Adam is per parameter)
       anneal_lr       decay both learning rates linearly to zero
       max_grad_norm   clip of the gradient's norm over both networks together [0.5, 5]
                       (and the log std; None: no clip)
@@ -259,14 +245,8 @@ class PPO:
                       them at +-10 (CleanRL's NormalizeReward and TransformReward)
       dtype           the networks' float type: "float32" runs an update about 2.7x faster
                       on a CPU (as PyTorch does by default), "float64" checks gradients exactly
-    Spinning Up's reading (with returns="rewards_to_go"):
-      target_kl       stop an update's policy steps once the approximate KL between the
-                      rollout's policy and the current one passes 1.5 target_kl (the critic
-                      takes all its steps); None: never                     [0.01, 0.05]
       returns         the critic's target and the advantage:
                       "gae": A by GAE, target A + V (CleanRL);
-                      "rewards_to_go": A by GAE, target the discounted return, bootstrapped
-                      where a rollout cuts an episode (Spinning Up);
                       "normalized_mc": target the discounted return within the rollout (no
                       bootstrap), standardised over it, and A = target - V with the critic
                       of each step (not the rollout's), not normalised (PPO-PyTorch)
@@ -279,25 +259,16 @@ class PPO:
     (learned, or the log of the fixed std), total_steps the environment steps trained so far.
     """
 
-    RETURNS = ("gae", "rewards_to_go", "normalized_mc")
+    RETURNS = ("gae", "normalized_mc")
 
     def __init__(self, obs_dim, act_dim, hidden=(64, 64), seed=0, rollout_steps=2048, epochs=10,
                  minibatch_size=64, gamma=0.99, gae_lambda=0.95, clip=0.2, ent_coef=0.0,
                  vf_coef=0.5, lr_actor=3e-4, lr_critic=3e-4, anneal_lr=True, max_grad_norm=0.5,
                  adam_eps=1e-5, init_log_std=0.0, normalize_obs=True, scale_rewards=True,
-                 dtype="float64", target_kl=None, returns="gae", fixed_std=None, std_decay=None,
-                 tanh_mean=False):
-        self.config = dict(obs_dim=obs_dim, act_dim=act_dim, hidden=tuple(hidden), seed=seed,
-                           rollout_steps=rollout_steps, epochs=epochs,
-                           minibatch_size=minibatch_size, gamma=gamma, gae_lambda=gae_lambda,
-                           clip=clip, ent_coef=ent_coef, vf_coef=vf_coef, lr_actor=lr_actor,
-                           lr_critic=lr_critic, anneal_lr=anneal_lr, max_grad_norm=max_grad_norm,
-                           adam_eps=adam_eps, init_log_std=init_log_std,
-                           normalize_obs=normalize_obs, scale_rewards=scale_rewards,
-                           dtype=str(np.dtype(dtype)), target_kl=target_kl, returns=returns,
-                           fixed_std=fixed_std,
-                           std_decay=None if std_decay is None else tuple(std_decay),
-                           tanh_mean=tanh_mean)
+                 dtype="float64", returns="gae", fixed_std=None, std_decay=None, tanh_mean=False):
+        self.config = {k: v for k, v in locals().items() if k != "self"}   # what save() keeps
+        self.config.update(hidden=tuple(hidden), dtype=str(np.dtype(dtype)),   # JSON's kinds
+                           std_decay=None if std_decay is None else tuple(std_decay))
         for name, value in self.config.items():
             setattr(self, name, value)
         if min(obs_dim, act_dim, rollout_steps, epochs, minibatch_size) < 1:
@@ -305,8 +276,8 @@ class PPO:
                              "must be positive")
         if returns not in self.RETURNS:
             raise ValueError(f"returns must be one of {self.RETURNS}, got {returns!r}")
-        if not (target_kl is None or target_kl > 0) or not (fixed_std is None or fixed_std > 0):
-            raise ValueError("target_kl and fixed_std must be positive (or None)")
+        if not (fixed_std is None or fixed_std > 0):
+            raise ValueError("fixed_std must be positive (or None)")
         if std_decay is not None and (fixed_std is None or len(std_decay) != 3
                                       or not std_decay[1] > 0):
             raise ValueError("std_decay is (step, every, floor) for a fixed_std")
@@ -403,7 +374,8 @@ class PPO:
         self.critic.backward(c_cache, (self.vf_coef * v_err / n)[:, None])
         # KL(old || new) from the log-probabilities in float64 (the ratio itself underflows in
         # float32 once the policy moved far): the log's, CleanRL's non-negative estimator
-        # mean((rho - 1) - log rho), and target_kl's, Spinning Up's mean(log pi_old - log pi).
+        # mean((rho - 1) - log rho), and Spinning Up's mean(log pi_old - log pi), which its
+        # early stop reads (its subclass in experiments/studies/sweep_stage2.py).
         stats = {"pg_loss": pg_loss, "v_loss": v_loss, "entropy": entropy,
                  "approx_kl": float(np.mean(np.expm1(log_ratio) - log_ratio)),
                  "sample_kl": -float(np.mean(log_ratio)),
@@ -416,27 +388,23 @@ class PPO:
         return {"actor": self.actor.grad.copy(), "log_std": self.log_std_grad.copy(),
                 "critic": self.critic.grad.copy()}
 
-    def apply_gradients(self, policy=True):
+    def apply_gradients(self):
         """One optimiser step on the gradients the last loss_and_grad left, as update takes it:
-        with max_grad_norm, the norm of every gradient stepped clipped together first (CleanRL's
-        clip_grad_norm_, in place), then Adam on the actor (and a learned log std) unless policy
-        is False, and Adam on the critic. (Once Spinning Up's target_kl stops the policy's
-        steps, which clips none, the critic's alone are clipped.)"""
+        with max_grad_norm, the norm of all of them clipped together first (CleanRL's
+        clip_grad_norm_, in place), then Adam on the actor (and a learned log std) and on the
+        critic."""
         actor_grads = [self.actor.grad] + [self.log_std_grad] * (self.fixed_std is None)
-        stepped = [self.critic.grad] + actor_grads * policy
+        stepped = [self.critic.grad] + actor_grads
         if self.max_grad_norm is not None:
             clip_grad_norm(stepped, self.max_grad_norm)
-        if policy:
-            self.actor_opt.step(actor_grads)
+        self.actor_opt.step(actor_grads)
         self.critic_opt.step([self.critic.grad])
 
     def update(self, obs, act, logp, adv, ret):
         """epochs passes of minibatch gradient steps over one rollout (flattened arrays), each
         pass in a new random order; a full batch (minibatch_size >= the rollout) keeps the
-        rollout's order, as PPO-PyTorch does. With
-        target_kl the policy's steps stop, as Spinning Up's do, at the first minibatch whose
-        approximate KL passes 1.5 target_kl; the critic's go on."""
-        n, stats, policy_steps, stopped = len(obs), [], 0, False
+        rollout's order, as PPO-PyTorch does. Returns the steps' mean diagnostics."""
+        n, stats = len(obs), []
         obs = np.asarray(obs, self.actor.dtype)     # once, not at every forward pass
         for _ in range(self.epochs):
             if self.minibatch_size >= n:    # a shuffle would change only the rounding
@@ -452,17 +420,14 @@ class PPO:
                 if not np.isfinite(loss):
                     raise FloatingPointError(f"PPO loss became {loss} after {self.total_steps} "
                                              "steps; training stopped")
-                stopped = stopped or (self.target_kl is not None
-                                      and s["sample_kl"] > 1.5 * self.target_kl)
-                self.apply_gradients(policy=not stopped)
-                policy_steps += not stopped
+                self.apply_gradients()
                 stats.append(s)
         if not all(np.all(np.isfinite(p)) for p in (self.actor.params, self.critic.params,
                                                     self.log_std)):
             raise FloatingPointError(f"a PPO parameter became NaN or inf after "
                                      f"{self.total_steps} steps; training stopped")
         out = {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
-        return {**out, "policy_steps": policy_steps, "std": float(np.exp(self.log_std).mean())}
+        return {**out, "policy_steps": len(stats), "std": float(np.exp(self.log_std).mean())}
 
     # -- training ------------------------------------------------------------------------
     def learn(self, env, total_steps, callback=None, log_every=1, seed=None):
@@ -471,10 +436,11 @@ class PPO:
         info["final_obs"]). Prints a progress line every log_every updates (0: never).
         callback(agent, entry) is called after every update; returning False stops training.
         Returns the history: one dict per update."""
-        venv = as_vector_env(env)
-        n_env = venv.num_envs
+        if not hasattr(env, "num_envs"):     # not a vector env: a list of envs, or one
+            env = ListVecEnv(env if isinstance(env, (list, tuple)) else [env])
+        n_env = env.num_envs
         T = max(1, self.rollout_steps // n_env)
-        obs = self._check_obs(venv.reset(seed=self.seed if seed is None else seed)[0])
+        obs = self._check_obs(env.reset(seed=self.seed if seed is None else seed)[0])
         if obs.shape != (n_env, self.obs_dim):
             raise ValueError(f"env.reset returned observations of shape {obs.shape}, "
                              f"expected ({n_env}, {self.obs_dim})")
@@ -501,7 +467,7 @@ class PPO:
                 act = mean + std * eps
                 buf["obs"][t], buf["act"][t], buf["eps"][t] = x, act, eps
                 buf["val"][t] = self.critic.forward(x)[0][:, 0]
-                obs, rew, term, trunc, info = venv.step(clip(act, -1.0, 1.0))
+                obs, rew, term, trunc, info = env.step(clip(act, -1.0, 1.0))
                 obs, rew = np.asarray(obs, dtype=float), np.asarray(rew, dtype=float)
                 if obs.shape != (n_env, self.obs_dim):
                     raise ValueError(f"env.step returned observations of shape {obs.shape}, "
@@ -558,14 +524,11 @@ class PPO:
 
     def targets(self, rew, val, next_val, end):
         """The advantages and the critic's targets of a rollout (T, num_envs), as `returns`
-        says. Rewards-to-go are GAE's targets with lambda = 1; Monte Carlo returns are the
-        same with every value zero (no bootstrap at a rollout's end), standardised with
-        PyTorch's (unbiased) std as PPO-PyTorch does."""
+        says. Monte Carlo returns are GAE's targets with lambda = 1 and every value zero (no
+        bootstrap at a rollout's end), standardised with PyTorch's (unbiased) std as PPO-PyTorch
+        does."""
         if self.returns == "gae":
             return compute_gae(rew, val, next_val, end, self.gamma, self.gae_lambda)
-        if self.returns == "rewards_to_go":
-            adv = compute_gae(rew, val, next_val, end, self.gamma, self.gae_lambda)[0]
-            return adv, compute_gae(rew, val, next_val, end, self.gamma, 1.0)[1]
         zero = np.zeros_like(val)
         ret = compute_gae(rew, zero, zero, end, self.gamma, 1.0)[1]
         ret = (ret - ret.mean()) / (ret.std(ddof=1) + 1e-7)
@@ -592,6 +555,9 @@ class PPO:
             if str(data["format"]) != cls.FORMAT:
                 raise KeyError(f"format {str(data['format'])!r}, not {cls.FORMAT!r}")
             config = json.loads(str(data["config"]))
+            # Files from before Spinning Up's reading left PPO say target_kl None: it did nothing.
+            if "target_kl" in config and config["target_kl"] is None:
+                del config["target_kl"]
             agent = cls(**config)
             for name, dst in (("actor", agent.actor.params), ("critic", agent.critic.params),
                               ("log_std", agent.log_std), ("obs_mean", agent.obs_rms.mean),
@@ -624,83 +590,3 @@ def read_npz(path, writer):
         raise ValueError(f"{path} is not a file written by {writer} ({why})") from None
     except OSError as e:
         raise ValueError(f"{path} is not a file written by {writer} ({e})") from None
-
-
-# ---------------------------------------------------------------------------------------
-# A small built-in task, and the benchmark
-# ---------------------------------------------------------------------------------------
-class PointMass:
-    """Move a point in the square [-1, 1]^2 to a random goal in 20 steps.
-
-    obs = [p, g]; action a in [-1, 1]^2 moves p by STEP * a; reward = -|p - g|_1 after the move.
-    The L1 reward makes the axes independent, so the optimal return is known exactly: move each
-    axis at full speed to the goal and stop there (see optimal_return)."""
-    STEP, HORIZON = 0.2, 20
-
-    def __init__(self, seed=None):
-        self.rng = np.random.default_rng(seed)
-
-    def reset(self, seed=None, options=None):
-        if seed is not None:
-            self.rng = np.random.default_rng(seed)
-        self.p, self.g = self.rng.uniform(-1, 1, 2), self.rng.uniform(-1, 1, 2)
-        self.t = 0
-        return np.concatenate([self.p, self.g]), {}
-
-    def step(self, action):
-        self.p = np.clip(self.p + self.STEP * np.clip(action, -1, 1), -1, 1)
-        self.t += 1
-        obs = np.concatenate([self.p, self.g])
-        return obs, -float(np.abs(self.p - self.g).sum()), False, self.t >= self.HORIZON, {}
-
-    def optimal_return(self):
-        """Return of the optimal policy from the current (just reset) state."""
-        p, total = self.p.copy(), 0.0
-        for _ in range(self.HORIZON):
-            p = p + np.clip(self.g - p, -self.STEP, self.STEP)
-            total -= np.abs(p - self.g).sum()
-        return total
-
-
-def evaluate(agent, make_env, seeds):
-    """Mean deterministic return and mean optimal return of PointMass-like envs over seeds."""
-    got, best = [], []
-    for s in seeds:
-        env = make_env()
-        obs, _ = env.reset(seed=s)
-        best.append(env.optimal_return())
-        total, done = 0.0, False
-        while not done:
-            obs, r, term, trunc, _ = env.step(agent.act(obs))
-            total, done = total + r, term or trunc
-        got.append(total)
-    return float(np.mean(got)), float(np.mean(best))
-
-
-def time_update(batch=2048, epochs=10, minibatch=64, obs_dim=17, act_dim=6, repeats=3,
-                hidden=(64, 64), dtype="float64"):
-    """Seconds for one PPO update (batch transitions, epochs passes), the median of repeats."""
-    agent = PPO(obs_dim, act_dim, rollout_steps=batch, epochs=epochs, minibatch_size=minibatch,
-                hidden=hidden, dtype=dtype)
-    rng = np.random.default_rng(0)
-    obs, act = rng.standard_normal((batch, obs_dim)), rng.standard_normal((batch, act_dim))
-    logp, adv, ret = -rng.random(batch), rng.standard_normal(batch), rng.standard_normal(batch)
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        agent.update(obs, act, logp, adv, ret)
-        runs.append(time.perf_counter() - t0)
-    return float(np.median(runs))
-
-
-if __name__ == "__main__":
-    envs = [PointMass() for _ in range(8)]
-    agent = PPO(4, 2, seed=0)
-    t0 = time.perf_counter()
-    agent.learn(envs, total_steps=100_000, log_every=10)
-    wall = time.perf_counter() - t0
-    ret, best = evaluate(agent, PointMass, range(1000, 1100))
-    print(f"PointMass: deterministic return {ret:.3f} (optimal {best:.3f}) after 100k steps "
-          f"in {wall:.1f} s = {100_000 / wall:,.0f} steps/s including the environment")
-    print(f"one update (2048 transitions, 10 epochs, minibatch 64, 64-64 nets, obs 17, act 6): "
-          f"{time_update():.3f} s")

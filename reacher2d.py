@@ -1,8 +1,8 @@
 """A planar 2-link arm with the geometry of Gymnasium's Reacher, simulated with pymunk.
 
-Reacher2DVec steps many arms in one pymunk space (a vector env); Reacher2D is one of them.
-Single file, imports only numpy and pymunk (matplotlib only inside `draw`), so it can be
-copied alone into another project.
+Reacher2DVec steps any number of arms in one pymunk space (a vector env; one arm is
+Reacher2DVec(1)). Single file, imports only numpy and pymunk (matplotlib only inside `draw`),
+so it can be copied alone into another project.
 
 Conventions
 -----------
@@ -22,7 +22,6 @@ Conventions
 * Reward: minus the fingertip-target distance (tasks shape their own rewards).
 """
 import math
-import time
 
 import numpy as np
 import pymunk
@@ -45,9 +44,8 @@ OBS_DIM, ACT_DIM = 12, 2
 
 
 class Box:
-    """A minimal stand-in for gymnasium.spaces.Box: shape, low, high, dtype, seed(), sample()
-    (uniform where bounded, Gaussian or exponential tails where not, as Gymnasium does) and
-    contains()."""
+    """gymnasium.spaces.Box's shape, low, high, dtype, seed(), sample() and contains(), so the
+    spaces read as Gymnasium's without importing it (sample()'s unbounded tails as Gymnasium's)."""
 
     def __init__(self, low, high, dtype=np.float64, seed=None):
         self.dtype = np.dtype(dtype)
@@ -193,15 +191,6 @@ class Obstacle:
                 and (self.radius, self.sensor) == (other.radius, other.sensor))
 
 
-def _check_vector(name, v, n=2):
-    v = np.asarray(v, float)
-    if v.shape != (n,):
-        raise ValueError(f"{name} must have shape ({n},), got {v.shape}")
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f"{name} must be finite, got {v.tolist()}")
-    return v
-
-
 def _check_rows(name, v, num_envs, n=2):
     """v as a fresh (num_envs, n) array: one row per arm, or a single row (n,) for every arm."""
     v = np.asarray(v, float)
@@ -214,8 +203,8 @@ def _check_rows(name, v, num_envs, n=2):
 
 LINK, SENSOR = 1, 2          # pymunk collision types of the links and the obstacle sensors
 ARM_SPACING = 0.5            # m between neighbouring bases: more than an arm's reach, twice
-FEW_ARMS = 4                 # up to this many arms, torques are applied body by body
 _FIELDS = pymunk.batch.BodyFields
+_STATE = _FIELDS.ANGLE | _FIELDS.POSITION | _FIELDS.ANGULAR_VELOCITY   # read after each step
 _JOINT_TO_ANGLE = np.array([[1.0, 1.0], [0.0, 1.0]])   # (q1, q2) -> (q1, q1 + q2), link angles
 
 
@@ -235,9 +224,8 @@ class Reacher2DVec:
     pairs the links of two arms, and its own obstacle sensor; all positions it reports are
     relative to its base. Per substep one pymunk.batch call reads the link velocities of every
     arm and one writes their torques, so the Python cost of a step does not grow with the
-    number of arms (up to FEW_ARMS arms are read and written body by body, which is cheaper for
-    so few, with the same numbers). Collisions come from a collision handler: pymunk calls it
-    only when a link starts or stops touching its arm's sensor."""
+    number of arms. Collisions come from a collision handler: pymunk calls it only when a link
+    starts or stops touching its arm's sensor."""
 
     def __init__(self, num_envs, obstacle=None, damping=DAMPING, dt=DT, substeps=SUBSTEPS,
                  seed=None, render_mode=None, render_envs=(0,)):
@@ -288,7 +276,7 @@ class Reacher2DVec:
         self._torque_buf = pymunk.batch.Buffer()
         self._torque_buf.set_float_buf(self._torque)    # a view: write _torque, then set
         self._omega_buf, self._state_buf = pymunk.batch.Buffer(), pymunk.batch.Buffer()
-        layout = pymunk.batch.get_body_layout(self._STATE)
+        layout = pymunk.batch.get_body_layout(_STATE)
         self._cols = [layout[f][0] for f in (_FIELDS.ANGLE, _FIELDS.ANGULAR_VELOCITY,
                                               _FIELDS.POSITION)]
         self._stride = layout.float_stride
@@ -296,8 +284,6 @@ class Reacher2DVec:
         self._trig = np.zeros((n, 2, 3))    # cos, sin of (q1, q2, forearm angle)
         self._trail = np.full((n, TRAIL, 2), np.nan)     # kept only with a render_mode
         self.set_state(HOME_Q, (0.0, 0.0))
-
-    _STATE = _FIELDS.ANGLE | _FIELDS.POSITION | _FIELDS.ANGULAR_VELOCITY
 
     def _add_arm(self, base):
         no_self_collision = pymunk.ShapeFilter(group=1)
@@ -349,51 +335,32 @@ class Reacher2DVec:
     # q2_dd = theta2_dd - theta1_dd = GEAR a2 - DAMPING q2_dot: each joint a damped rotor, as in
     # Reacher, up to the links' own inertia. (Joint torques between the links, or damping
     # there, would couple the joints through the armature as Reacher's are not.)
-    # The damping is applied here and not by pymunk: its DampedRotarySpring damps with the
-    # links' own inertias only, ignoring the joints, and under-damps by ~15 % at these step
-    # sizes. Many arms read their velocities and write their torques in one pymunk.batch call
-    # each; a few arms body by body, which costs less than those calls for one arm. Both give
-    # the same numbers, bit for bit (a test checks).
-    def _substeps_batched(self, a, h):
+    # The damping is applied here and not by pymunk: its DampedRotarySpring damps with the links'
+    # own inertias only, ignoring the joints, and under-damps by ~15 % at these step sizes.
+    def _substeps(self, a, h):
         tau = GEAR * np.minimum(np.maximum(a, -1.0), 1.0)   # np.clip's numbers, faster
+        drive = tau @ _JOINT_TO_ANGLE                       # GEAR (a1, a1 + a2), held
         for _ in range(self.substeps):   # pymunk clears body torques after every step
             self._omega_buf.clear()
             pymunk.batch.get_space_bodies(self.space, _FIELDS.ANGULAR_VELOCITY, self._omega_buf)
             omega = np.frombuffer(self._omega_buf.float_buf(), float)[self._rows]
-            self._torque[self._rows] = tau @ _JOINT_TO_ANGLE - self.damping * omega
+            self._torque[self._rows] = drive - self.damping * omega
             pymunk.batch.set_space_bodies(self.space, _FIELDS.TORQUE, self._torque_buf)
-            self.space.step(h)
-
-    def _substeps_one_by_one(self, a, h):
-        c = self.damping
-        arms = [(links, GEAR * min(max(a1, -1.0), 1.0), GEAR * min(max(a2, -1.0), 1.0))
-                for links, (a1, a2) in zip(self.links, a.tolist())]
-        for _ in range(self.substeps):
-            for (upper, fore), t1, t2 in arms:
-                upper.torque = t1 - c * upper.angular_velocity
-                fore.torque = (t1 + t2) - c * fore.angular_velocity
             self.space.step(h)
 
     # -- state ---------------------------------------------------------------------------
     def _read_state(self):
-        """Joint angles and velocities and the fingertip of every arm (one batch call for many
-        arms, body by body for a few, as in _substeps_one_by_one), from rows of (q1, q2,
-        forearm angle, qdot1, qdot2, elbow x, elbow y): joint values are link 2's minus link
-        1's. The cosines and sines of the three angles are taken once, for the tip and obs."""
-        if self.num_envs <= FEW_ARMS:
-            rows = []
-            for upper, fore in self.links:
-                a1, a2, w1 = upper.angle, fore.angle, upper.angular_velocity
-                rows.append((a1, a2 - a1, a2, w1, fore.angular_velocity - w1, *fore.position))
-            rec = np.array(rows)
-        else:
-            self._state_buf.clear()
-            pymunk.batch.get_space_bodies(self.space, self._STATE, self._state_buf)
-            bodies = np.frombuffer(self._state_buf.float_buf(), float).reshape(-1, self._stride)
-            angle, omega, pos = self._cols
-            (a1, a2), (w1, w2) = bodies[self._rows, angle].T, bodies[self._rows, omega].T
-            elbow = bodies[self._rows[:, 1], pos:pos + 2]
-            rec = np.column_stack([a1, a2 - a1, a2, w1, w2 - w1, elbow])
+        """Joint angles and velocities and the fingertip of every arm, in one batch call, as
+        rows of (q1, q2, forearm angle, qdot1, qdot2, elbow x, elbow y): joint values are link
+        2's minus link 1's. The cosines and sines of the three angles are taken once, for the
+        tip and the observation."""
+        self._state_buf.clear()
+        pymunk.batch.get_space_bodies(self.space, _STATE, self._state_buf)
+        bodies = np.frombuffer(self._state_buf.float_buf(), float).reshape(-1, self._stride)
+        angle, omega, pos = self._cols
+        (a1, a2), (w1, w2) = bodies[self._rows, angle].T, bodies[self._rows, omega].T
+        elbow = bodies[self._rows[:, 1], pos:pos + 2]
+        rec = np.column_stack([a1, a2 - a1, a2, w1, w2 - w1, elbow])
         self._q, self._qdot = rec[:, 0:2], rec[:, 3:5]
         np.cos(rec[:, 0:3], out=self._trig[:, 0])
         np.sin(rec[:, 0:3], out=self._trig[:, 1])
@@ -422,8 +389,7 @@ class Reacher2DVec:
 
     def set_state(self, q, qdot, mask=None):
         """Place the arms in mask (default: all) at joint angles q with joint velocities qdot
-        ((n, 2) or (2,)). The bodies are set one by one: this runs once per episode, not per
-        step."""
+        ((n, 2) or (2,)), body by body: this runs once per episode, not per step."""
         n, mask = self.num_envs, self._mask(mask)
         q, qdot = _check_rows("q", q, n), _check_rows("qdot", qdot, n)
         angle = np.stack([q[:, 0], q[:, 0] + q[:, 1]], 1)           # link angles (n, 2)
@@ -473,102 +439,35 @@ class Reacher2DVec:
         return self._obs(), {"distance": self._distance()}
 
     def step(self, actions):
-        self._advance(actions)
-        distance = self._distance()
-        no = np.zeros(self.num_envs, bool)
-        return self._obs(), -distance, no, no.copy(), {"distance": distance,
-                                                       "collision": self._touching > 0}
-
-    def _advance(self, actions):
-        """One control step of every arm: the physics of step(), which Reacher2D shares."""
         a = np.asarray(actions, float)
         if a.shape != (self.num_envs, ACT_DIM):
             raise ValueError(f"actions must have shape ({self.num_envs}, {ACT_DIM}), "
                              f"got {a.shape}")
         if not np.isfinite(a).all():
             raise ValueError(f"actions must be finite, got {a.tolist()}")
-        substeps = (self._substeps_one_by_one if self.num_envs <= FEW_ARMS
-                    else self._substeps_batched)
-        substeps(a, self.dt / self.substeps)
+        self._substeps(a, self.dt / self.substeps)
         self._read_state()
         if self.render_mode is not None:
             self._trail = np.concatenate([self._trail[:, 1:], self._tip[:, None]], axis=1)
+        distance = self._distance()
+        no = np.zeros(self.num_envs, bool)
+        return self._obs(), -distance, no, no.copy(), {"distance": distance,
+                                                       "collision": self._touching > 0}
 
     def render(self):
         """Gymnasium's render(): None without a render_mode; with "rgb_array", the arms of
-        render_envs side by side as one (RENDER_SIZE, RENDER_SIZE * len(render_envs), 3) uint8
-        image."""
+        render_envs side by side, a (RENDER_SIZE, RENDER_SIZE * len(render_envs), 3) uint8 image."""
         if self.render_mode is None:
             return None
         return np.hstack([render_frame(self._q[i], self._target[i], self._trail[i], self.obstacle)
                           for i in self.render_envs])
 
 
-class Reacher2D:
-    """One arm as a Gymnasium-style environment (without importing Gymnasium): a Reacher2DVec
-    of one arm, with scalar rewards and flags.
-
-    reset(seed=None, options=None) -> (obs, info); options may hold "target", "q", "qdot".
-    step(action) -> (obs, reward, terminated, truncated, info); info has "distance" and
-    "collision". Episodes never terminate; they are truncated after max_episode_steps.
-    """
-
-    def __init__(self, obstacle=None, damping=DAMPING, dt=DT, substeps=SUBSTEPS,
-                 max_episode_steps=None, seed=None, render_mode=None):
-        self.vec = Reacher2DVec(1, obstacle, damping, dt, substeps, seed, render_mode)
-        self.render_mode, self.render = render_mode, self.vec.render
-        self.obstacle, self.damping, self.dt = obstacle, self.vec.damping, dt
-        self.substeps = substeps
-        self.max_episode_steps = max_episode_steps
-        self.observation_space = self.vec.single_observation_space
-        self.action_space = self.vec.single_action_space
-        self.space, self.links = self.vec.space, self.vec.links[0]
-        self.steps = 0
-
-    q = property(lambda self: self.vec.q[0])
-    qdot = property(lambda self: self.vec.qdot[0])
-    fingertip = property(lambda self: self.vec.fingertip[0])
-
-    @property
-    def target(self):
-        return self.vec.target[0]
-
-    @target.setter
-    def target(self, p):
-        self.vec.target = _check_vector("target", p)
-
-    def set_state(self, q, qdot):
-        """Place the bodies at joint angles q with joint velocities qdot."""
-        self.vec.set_state(_check_vector("q", q), _check_vector("qdot", qdot))
-
-    def in_collision(self):
-        """True if a link overlaps the obstacle, by pymunk's own shape query."""
-        return bool(self.vec.in_collision()[0])
-
-    def reset(self, seed=None, options=None):
-        options = {k: _check_vector(k, v) for k, v in (options or {}).items()}
-        obs, info = self.vec.reset(seed, options)
-        self.steps = 0
-        return obs[0], {"distance": float(info["distance"][0]), "collision": self.in_collision()}
-
-    def step(self, action):
-        a = np.asarray(action, float)
-        if a.shape != (ACT_DIM,):
-            raise ValueError(f"action must have shape ({ACT_DIM},), got {a.shape}")
-        self.vec._advance(a[None])
-        self.steps += 1
-        truncated = self.max_episode_steps is not None and self.steps >= self.max_episode_steps
-        (x, y), (tx, ty) = self.vec._tip[0].tolist(), self.vec._target[0].tolist()
-        distance = math.sqrt((x - tx) * (x - tx) + (y - ty) * (y - ty))   # _distance, in floats
-        return self.vec._obs()[0], -distance, False, truncated, {
-            "distance": distance, "collision": bool(self.vec._touching[0])}
-
-
 # ---------------------------------------------------------------------------------------
 # PD controller and demonstrations
 # ---------------------------------------------------------------------------------------
-# PD gains, in action units per rad and per rad/s (chosen with experiments/pd_gains.py: no
-# action at the bound, reaches in 12-34 steps, every obstacle demonstration collision-free).
+# PD gains, in action units per rad and per rad/s (chosen with experiments/studies/pd_gains.py:
+# no action at the bound, reaches in 12-34 steps, every obstacle demonstration collision-free).
 KP, KD = 3.0, 0.25
 REF_SPEED = 6.0             # rad/s at which the PD set-point moves along its joint-space path
 CLEARANCE = 0.015           # m kept between the links and the obstacle when planning
@@ -628,19 +527,18 @@ def reference_trajectory(q0, waypoints, steps, speed=REF_SPEED, dt=DT):
     return np.stack([np.interp(s, arc, points[:, j]) for j in range(2)], axis=1)
 
 
-def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=None, arms=None):
+def collect_demonstrations(targets, steps, obstacle=None, q0=None, arms=None):
     """Run the PD controller to each target; return the paper's data set D (Section 4.3).
 
     targets: (n, 2) fixed targets, reached along a planned via-point path, or (n, steps, 2)
-    moving ones, tracked through their inverse kinematics at every step.
-    One dict per episode with arrays context (T, 2) = target, trajectory (T, 4) =
-    [tip_x, tip_y, u1, u2] (u the action in [-1, 1]), feedback (T, 4) = [q1, q2, qdot1, qdot2],
-    plus collisions (T,) bool, reference (T, 2), the PD set-point, and q (T + 1, 2), the joint
-    angles from the start to the end. Row t holds the feedback
-    the controller saw and the action it took at step t, and the fingertip that action produced.
+    moving ones, tracked through their inverse kinematics at every step. One dict per episode:
+    context (T, 2) = target, trajectory (T, 4) = [tip_x, tip_y, u1, u2] (u the action),
+    feedback (T, 4) = [q1, q2, qdot1, qdot2], collisions (T,) bool, reference (T, 2) the PD
+    set-point, q (T + 1, 2) the joint angles from start to end. Row t holds the feedback the
+    controller saw, the action it took at step t and the fingertip that action produced.
     q0: the start pose (default HOME_Q, read at the call, as the arms' reset reads it).
-    arms: a callable (n, obstacle) -> the vector arm to run on (default Reacher2DVec; any class
-    with its q, qdot, fingertip, target, reset and step, such as a MuJoCo arm)."""
+    arms: a callable (n, obstacle) -> the vector arm (default Reacher2DVec; any class with its
+    q, qdot, fingertip, target, reset and step, such as a MuJoCo arm)."""
     targets = np.asarray(targets, float)
     if targets.ndim == 1:
         targets = targets[None]
@@ -650,7 +548,7 @@ def collect_demonstrations(targets, steps, obstacle=None, seed=0, q0=None, arms=
         raise ValueError(f"targets must have shape (n, 2) or (n, {steps}, 2) with n >= 1, "
                          f"got {targets.shape}")
     n = len(targets)
-    env = Reacher2DVec(n, obstacle=obstacle, seed=seed) if arms is None else arms(n, obstacle)
+    env = (arms or Reacher2DVec)(n, obstacle)
     context = targets if moving else np.repeat(targets[:, None], steps, axis=1)   # (n, T, 2)
     env.reset(options={"target": context[:, 0], "q": HOME_Q if q0 is None else q0})
     if moving:
@@ -688,46 +586,12 @@ def draw(ax, q=None, target=None, obstacle=None, path=None, color="C0", label=No
     if target is not None:
         ax.plot(*target, "x", color=color, ms=8, mew=2)
     ax.plot(0, 0, "ks", ms=6)
-    ax.set_aspect("equal")
-    ax.set_xlim(-0.23, 0.23)
-    ax.set_ylim(-0.23, 0.23)
+    ax.set(aspect="equal", xlim=(-0.23, 0.23), ylim=(-0.23, 0.23))
     return ax
 
 
 def random_targets(n, rng, r_min=0.05, r_max=0.20):
-    """n targets uniform over the area of an annulus around the base."""
+    """n targets uniform over the area of an annulus around the base (reset()'s default)."""
     r = np.sqrt(rng.uniform(r_min ** 2, r_max ** 2, n))
     phi = rng.uniform(-np.pi, np.pi, n)
     return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
-
-
-def _seconds_per_arm_step(env, rng, steps=1000, repeats=5):
-    """Median wall time of env.step with random actions, divided by the number of arms."""
-    n = getattr(env, "num_envs", None)
-    shape = (ACT_DIM,) if n is None else (n, ACT_DIM)
-    runs = []
-    for _ in range(repeats):
-        actions = rng.uniform(-1, 1, (steps,) + shape)
-        t0 = time.perf_counter()
-        for a in actions:
-            env.step(a)
-        runs.append((time.perf_counter() - t0) / steps / (n or 1))
-    return float(np.median(runs))
-
-
-if __name__ == "__main__":
-    rng = np.random.default_rng(0)
-    obstacle = Obstacle((0.15, 0.05), 0.02)
-    one, many = Reacher2D(obstacle=obstacle, seed=0), Reacher2DVec(64, obstacle=obstacle, seed=0)
-    one.reset(seed=0)
-    many.reset(seed=0)
-    t_one = _seconds_per_arm_step(one, rng)
-    t_many = _seconds_per_arm_step(many, rng, steps=100)
-    print(f"Reacher2D.step: {t_one * 1e6:.0f} us per arm-step; Reacher2DVec(64).step: "
-          f"{t_many * 1e6:.1f} us per arm-step = {t_one / t_many:.1f}x faster per arm "
-          f"({SUBSTEPS} pymunk substeps, with the obstacle, measured in this run)")
-    targets = random_targets(200, rng, 0.02, 0.20)
-    demos = collect_demonstrations(targets, 50)
-    err = np.array([np.linalg.norm(d["trajectory"][-1, :2] - t) for d, t in zip(demos, targets)])
-    print(f"PD controller: {np.sum(err < 0.01)}/200 random targets (2-20 cm) within 1 cm "
-          f"after 50 steps; median final error {np.median(err) * 1000:.2f} mm")

@@ -9,6 +9,7 @@ import os
 for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_name, "1")
 
+import inspect
 import json  # noqa: E402  (after the BLAS threads)
 import re  # noqa: E402
 import shutil  # noqa: E402
@@ -22,8 +23,8 @@ import pytest  # noqa: E402
 import darc  # noqa: E402
 import ppo_numpy as ppo  # noqa: E402
 import reacher2d as r2d  # noqa: E402
-from experiments import figures, reproduce  # noqa: E402
-from experiments.protocols import PROTOCOLS, QUICK  # noqa: E402
+from experiments.runner import figures, reproduce  # noqa: E402
+from experiments.runner.protocols import PROTOCOLS, QUICK  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 slow = pytest.mark.skipif(os.environ.get("DARC_SLOW_TESTS") != "1",
@@ -41,11 +42,11 @@ OBSTACLE = r2d.Obstacle((0.15, 0.05), 0.02)
 # ---------------------------------------------------------------------------------------
 def rk4_reference(env, q0, qdot0, actions, fine=200):
     """Integrate the analytic 2-link equations of motion M(q) qdd + C(q, qd) = Q with a fine
-    RK4, using the masses, inertias (armature included) and damping of env's arm and
+    RK4, using the masses, inertias (armature included) and damping of env's (one) arm and
     reacher2d's GEAR. Each link gets the torque (gear a1 - c w1, gear (a1 + a2) - c w2) against
     the base, w = J qd the links' absolute angular velocities, J = [[1, 0], [1, 1]], so the
     generalised force is Q = J^T (link torques)."""
-    b1, b2 = env.links
+    b1, b2 = env.links[0]
     m1, m2, i1, i2 = b1.mass, b2.mass, b1.moment, b2.moment
     lc1, lc2, l1 = b1.center_of_gravity.x, b2.center_of_gravity.x, r2d.L1
     damping, jac = env.damping, np.array([[1.0, 0.0], [1.0, 1.0]])
@@ -77,16 +78,16 @@ def rk4_reference(env, q0, qdot0, actions, fine=200):
 def test_pymunk_matches_analytic_equations_of_motion():
     target = (-0.05, 0.15)
     actions = r2d.collect_demonstrations([target], 50)[0]["trajectory"][:, 2:]
-    env = r2d.Reacher2D()
+    env = r2d.Reacher2DVec(1)
     env.reset(options={"target": target})
-    tips = np.array([env.step(a)[0][10:] for a in actions])
+    tips = np.array([env.step(a[None])[0][0, 10:] for a in actions])
     ref = rk4_reference(env, np.array(r2d.HOME_Q), np.zeros(2), actions)
     assert np.max(np.linalg.norm(tips - ref, axis=1)) < 0.005
 
 
 def _energy_and_momentum(env):
     ke, lz = 0.0, 0.0
-    for b in env.links:
+    for b in env.links[0]:
         p, v = b.local_to_world(b.center_of_gravity), b.velocity
         ke += 0.5 * b.mass * v.dot(v) + 0.5 * b.moment * b.angular_velocity ** 2
         lz += b.mass * (p.x * v.y - p.y * v.x) + b.moment * b.angular_velocity
@@ -94,31 +95,32 @@ def _energy_and_momentum(env):
 
 
 def test_energy_and_momentum_conserved_without_damping_or_torque():
-    env = r2d.Reacher2D(damping=0.0)
+    env = r2d.Reacher2DVec(1, damping=0.0)
     env.reset(options={"q": (0.3, 1.2), "qdot": (2.0, -1.0)})    # joint 2 stays off its limit
     ke0, l0 = _energy_and_momentum(env)
     for _ in range(100):
-        env.step(np.zeros(2))
+        env.step(np.zeros((1, 2)))
     ke, lz = _energy_and_momentum(env)
     assert abs(ke - ke0) / ke0 < 0.01
     assert abs(lz - l0) / abs(l0) < 0.01
 
 
 def test_joint_constraints_hold_and_long_runs_stay_finite():
-    env, rng = r2d.Reacher2D(seed=0), np.random.default_rng(0)
+    # 5 arms in one space (cheaper per arm than one alone), 2 minutes each: 10 minutes in all.
+    env, rng = r2d.Reacher2DVec(5, seed=0), np.random.default_rng(0)
     env.reset(seed=0)
     for _ in range(1000):
-        env.step(rng.uniform(-1, 1, 2))
-    assert np.linalg.norm(env.fingertip - r2d.forward_kinematics(env.q)) < 0.001
-    actions = rng.uniform(-1, 1, (30_000, 2))      # 10 minutes of the arm's time
+        env.step(rng.uniform(-1, 1, (5, 2)))
+    assert np.linalg.norm(env.fingertip - r2d.forward_kinematics(env.q), axis=1).max() < 0.001
+    actions = rng.uniform(-1, 1, (5_000, 5, 2))
     top = 0.0
     for a in actions:
         obs = env.step(a)[0]
-        top = max(top, abs(obs[6]), abs(obs[7]))
+        top = max(top, np.abs(obs[:, 6:8]).max())
     # No blow-up: a damped joint's speed stays under gear / damping, the full torque's terminal
     # speed (200 rad/s; random torques reach about 50).
     assert np.all(np.isfinite(obs)) and top < r2d.GEAR / env.damping
-    assert np.linalg.norm(env.fingertip - r2d.forward_kinematics(env.q)) < 0.001
+    assert np.linalg.norm(env.fingertip - r2d.forward_kinematics(env.q), axis=1).max() < 0.001
 
 
 def rotor(q0, qdot0, actions, dt=r2d.DT):
@@ -138,41 +140,41 @@ def test_reacher_joints_are_damped_rotors():
     rng, worst = np.random.default_rng(0), 0.0
     for _ in range(10):
         actions = rng.uniform(-0.2, 0.2, (50, 2))
-        env = r2d.Reacher2D()
+        env = r2d.Reacher2DVec(1)
         env.reset(seed=0)
-        q = np.array([env.step(a)[0][4:6] for a in actions])
+        q = np.array([env.step(a[None])[0][0, 4:6] for a in actions])
         assert np.abs(q[:, 1]).max() < r2d.JOINT2_RANGE   # off the limit
         worst = max(worst, np.abs(q - rotor(r2d.HOME_Q, (0, 0), actions)).max())
     assert worst < 1e-2, worst
     # Reacher's figures from the home pose, a = (0.1, 0) held 25 steps: q1 turns 2.13 rad and
     # is still speeding up at 7.9 rad/s.
-    env = r2d.Reacher2D()
+    env = r2d.Reacher2DVec(1)
     env.reset(seed=0)
     for _ in range(25):
-        env.step((0.1, 0.0))
-    assert abs(env.q[0] - r2d.HOME_Q[0] - 2.13) < 0.02 and abs(env.qdot[0] - 7.9) < 0.05
+        env.step([(0.1, 0.0)])
+    assert abs(env.q[0, 0] - r2d.HOME_Q[0] - 2.13) < 0.02 and abs(env.qdot[0, 0] - 7.9) < 0.05
 
 
 def test_reacher_joint2_stops_at_its_limit_under_full_torque():
     limit = r2d.JOINT2_RANGE
     for sign in (1.0, -1.0):
-        env = r2d.Reacher2D()
+        env = r2d.Reacher2DVec(1)
         env.reset(options={"q": (0.0, 0.0)})
-        q2 = [env.step((0.0, sign))[0][5] for _ in range(100)]
+        q2 = [env.step([(0.0, sign)])[0][0, 5] for _ in range(100)]
         assert np.max(np.abs(q2)) < limit + 0.05 and abs(q2[-1] - sign * limit) < 0.01
         assert np.linalg.norm(env.fingertip - r2d.forward_kinematics(env.q)) < 0.001
 
 
 def test_positive_torque_turns_joints_counter_clockwise():
     for joint in (0, 1):
-        env = r2d.Reacher2D()
+        env = r2d.Reacher2DVec(1)
         env.reset(options={"q": (0.0, 1.0)})
-        a = np.zeros(2)
-        a[joint] = 1.0
+        a = np.zeros((1, 2))
+        a[0, joint] = 1.0
         q0 = env.q
         for _ in range(3):
             env.step(a)
-        assert env.q[joint] > q0[joint] + 0.01
+        assert env.q[0, joint] > q0[0, joint] + 0.01
 
 
 def test_pd_controller_reaches_random_targets():
@@ -204,14 +206,14 @@ def test_pd_demonstrations_go_around_the_obstacle():
 
 
 def test_collision_flag_matches_segment_circle_geometry():
-    env, rng = r2d.Reacher2D(obstacle=OBSTACLE), np.random.default_rng(3)
+    env, rng = r2d.Reacher2DVec(1, obstacle=OBSTACLE), np.random.default_rng(3)
     hits = 0
     for q in rng.uniform([-np.pi, -np.pi], [np.pi, np.pi], (500, 2)):
         env.set_state(q, (0.0, 0.0))
         clearance = float(r2d.obstacle_clearance(q, OBSTACLE))
         if abs(clearance) < 1e-4:
             continue      # too close to the boundary to call
-        assert env.in_collision() == (clearance < 0)
+        assert env.in_collision()[0] == (clearance < 0)
         hits += clearance < 0
     assert 10 < hits < 490
 
@@ -224,22 +226,22 @@ def test_kinematics_round_trip():
 
 def test_reacher_same_seed_same_trajectory():
     def run():
-        env, rng = r2d.Reacher2D(obstacle=OBSTACLE, seed=5), np.random.default_rng(5)
+        env, rng = r2d.Reacher2DVec(1, obstacle=OBSTACLE, seed=5), np.random.default_rng(5)
         obs, _ = env.reset(seed=5)
         out = [obs]
         for _ in range(50):
-            out.append(env.step(rng.uniform(-1, 1, 2))[0])
+            out.append(env.step(rng.uniform(-1, 1, (1, 2)))[0])
         return np.array(out)
     assert np.array_equal(run(), run())
 
 
 def test_reacher_bad_input_raises():
-    env = r2d.Reacher2D()
+    env = r2d.Reacher2DVec(1)
     env.reset()
     with pytest.raises(ValueError, match="finite"):
-        env.step([np.nan, 0.0])
+        env.step([[np.nan, 0.0]])
     with pytest.raises(ValueError, match="shape"):
-        env.step([0.0, 0.0, 0.0])
+        env.step([[0.0, 0.0, 0.0]])
     with pytest.raises(ValueError, match="unreachable"):
         r2d.inverse_kinematics((0.5, 0.0))
     with pytest.raises(ValueError, match="radius"):
@@ -250,10 +252,10 @@ def test_reacher_bad_input_raises():
 
 def test_out_of_range_actions_are_clipped():
     def final(a):
-        env = r2d.Reacher2D()
+        env = r2d.Reacher2DVec(1)
         env.reset(seed=0)
         for _ in range(5):
-            obs = env.step(a)[0]
+            obs = env.step([a])[0]
         return obs
     assert np.array_equal(final([5.0, -7.0]), final([1.0, -1.0]))
 
@@ -267,7 +269,7 @@ def test_vector_env_matches_single_arms_step_for_step():
     obs, info = vec.reset(options={"q": q, "qdot": qdot, "target": np.zeros((8, 2))})
     assert obs.shape == (8, r2d.OBS_DIM) and vec.single_observation_space.shape == (r2d.OBS_DIM,)
     assert vec.single_action_space.shape == (r2d.ACT_DIM,) and vec.num_envs == 8
-    arms = [r2d.Reacher2D(obstacle=OBSTACLE) for _ in range(8)]
+    arms = [r2d.Reacher2DVec(1, obstacle=OBSTACLE) for _ in range(8)]
     for arm, qi, qdi in zip(arms, q, qdot):
         arm.reset(options={"q": qi, "qdot": qdi, "target": (0.0, 0.0)})
     hits = 0
@@ -278,8 +280,8 @@ def test_vector_env_matches_single_arms_step_for_step():
         a[:, 1] -= 0.01 * vec.q[:, 1]
         a[:, 0] -= 0.005 * vec.qdot[:, 0]
         obs, reward, term, trunc, info = vec.step(a)
-        flags = [arm.step(ai)[4]["collision"] for arm, ai in zip(arms, a)]
-        tips = np.array([arm.fingertip for arm in arms])
+        flags = [arm.step(ai[None])[4]["collision"][0] for arm, ai in zip(arms, a)]
+        tips = np.array([arm.fingertip[0] for arm in arms])
         assert np.max(np.linalg.norm(vec.fingertip - tips, axis=1)) < 1e-5
         assert np.array_equal(info["collision"], flags)
         hits += sum(flags)
@@ -291,7 +293,7 @@ def test_reset_with_a_seed_replays_a_fresh_env_bit_for_bit():
     # pymunk warm-starts its joints with last step's impulses: a reset must not carry them over.
     rng = np.random.default_rng(3)
     actions = rng.uniform(-1, 1, (60, 3, 2))
-    vec, one = r2d.Reacher2DVec(3, obstacle=OBSTACLE), r2d.Reacher2D(obstacle=OBSTACLE)
+    vec, one = r2d.Reacher2DVec(3, obstacle=OBSTACLE), r2d.Reacher2DVec(1, obstacle=OBSTACLE)
 
     def episode():   # arm 1 is reset alone at step 20 (a partial reset)
         vec.reset(seed=0)
@@ -300,7 +302,7 @@ def test_reset_with_a_seed_replays_a_fresh_env_bit_for_bit():
         for t, a in enumerate(actions):
             if t == 20:
                 vec.reset(options={"target": (0.1, 0.1), "reset_mask": np.array([0, 1, 0], bool)})
-            out.append(np.hstack([vec.step(a)[0].ravel(), one.step(a[0])[0]]))
+            out.append(np.hstack([vec.step(a)[0].ravel(), one.step(a[:1])[0][0]]))
         return np.array(out)
 
     first, second = episode(), episode()
@@ -309,21 +311,6 @@ def test_reset_with_a_seed_replays_a_fresh_env_bit_for_bit():
     fresh.reset(options={"target": (0.1, 0.1)})
     after = np.array([fresh.step(a)[0][1] for a in actions[20:]])
     assert np.array_equal(first[20:, 12:24], after)
-
-
-def test_few_arms_body_by_body_give_the_batched_numbers_bit_for_bit(monkeypatch):
-    rng = np.random.default_rng(4)
-    q, actions = rng.uniform(-np.pi, np.pi, (3, 2)), rng.uniform(-1.2, 1.2, (200, 3, 2))
-    q[:, 1] = np.clip(q[:, 1], -2.9, 2.9)
-    actions *= 0.05      # Reacher's arm at full torque spins fast: gentler torques
-    runs = []
-    for few in (r2d.FEW_ARMS, 0):           # 3 arms body by body, then through pymunk.batch
-        monkeypatch.setattr(r2d, "FEW_ARMS", few)
-        vec = r2d.Reacher2DVec(3, obstacle=OBSTACLE)
-        vec.reset(options={"q": q, "target": (0.1, 0.1)})
-        runs.append([np.hstack([o.ravel(), i["collision"]]) for o, _, _, _, i in
-                     (vec.step(a) for a in actions)])
-    assert np.array_equal(runs[0], runs[1]) and np.sum(np.array(runs[0])[:, -3:]) > 0
 
 
 def test_vector_env_partial_reset_keeps_the_other_arms():
@@ -354,27 +341,27 @@ def test_box_samples_inside_itself_and_checks_membership():
     assert box.dtype == np.float64 and samples.shape == (200, 2)
     assert all(box.contains(x) for x in samples) and samples.std(0).min() > 0.4
     assert not box.contains([1.5, 0.0]) and not box.contains([0.0, 0.0, 0.0])
-    obs = r2d.Reacher2D().observation_space
+    obs = r2d.Reacher2DVec(1).single_observation_space
     assert obs.contains(np.zeros(r2d.OBS_DIM)) and np.all(np.isfinite(obs.sample()))
     with pytest.raises(ValueError, match="low <= high"):
         r2d.Box([1.0], [0.0])
 
 
 def test_render_gives_an_image_that_follows_the_arm():
-    env = r2d.Reacher2D(obstacle=OBSTACLE, render_mode="rgb_array")
+    env = r2d.Reacher2DVec(1, obstacle=OBSTACLE, render_mode="rgb_array")
     env.reset(options={"target": (0.1, 0.12)})
     first = env.render()
     assert first.shape == (r2d.RENDER_SIZE, r2d.RENDER_SIZE, 3) and first.dtype == np.uint8
     assert r2d.RENDER_SIZE >= 200 and (first == (220, 40, 40)).all(-1).any()   # the target
     for _ in range(10):
-        env.step([1.0, 0.5])
+        env.step([[1.0, 0.5]])
     assert (env.render() != first).any(axis=-1).sum() > 100
-    assert r2d.Reacher2D().render() is None
+    assert r2d.Reacher2DVec(1).render() is None
     grid = r2d.Reacher2DVec(3, render_mode="rgb_array", render_envs=(0, 2))
     grid.reset(seed=0)
     assert grid.render().shape == (r2d.RENDER_SIZE, 2 * r2d.RENDER_SIZE, 3)
     with pytest.raises(ValueError, match="render_mode"):
-        r2d.Reacher2D(render_mode="human")
+        r2d.Reacher2DVec(1, render_mode="human")
     with pytest.raises(ValueError, match="render_envs"):
         r2d.Reacher2DVec(2, render_mode="rgb_array", render_envs=(2,))
 
@@ -411,6 +398,53 @@ def numerical_grad(f, x, eps=1e-6):
 
 def rel_error(a, b):
     return np.linalg.norm(a - b) / max(np.linalg.norm(a) + np.linalg.norm(b), 1e-300)
+
+
+class PointMass:
+    """A small Gymnasium-style task for PPO's tests: move a point in [-1, 1]^2 to a random goal
+    in 20 steps. obs = [p, g]; action a in [-1, 1]^2 moves p by STEP * a; reward -|p - g|_1
+    after the move. The L1 reward makes the axes independent, so the optimal return is known
+    exactly: each axis at full speed to the goal, then stop (optimal_return)."""
+    STEP, HORIZON = 0.2, 20
+
+    def __init__(self, seed=None):
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, seed=None, options=None):
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self.p, self.g = self.rng.uniform(-1, 1, 2), self.rng.uniform(-1, 1, 2)
+        self.t = 0
+        return np.concatenate([self.p, self.g]), {}
+
+    def step(self, action):
+        self.p = np.clip(self.p + self.STEP * np.clip(action, -1, 1), -1, 1)
+        self.t += 1
+        obs = np.concatenate([self.p, self.g])
+        return obs, -float(np.abs(self.p - self.g).sum()), False, self.t >= self.HORIZON, {}
+
+    def optimal_return(self):
+        """Return of the optimal policy from the current (just reset) state."""
+        p, total = self.p.copy(), 0.0
+        for _ in range(self.HORIZON):
+            p = p + np.clip(self.g - p, -self.STEP, self.STEP)
+            total -= np.abs(p - self.g).sum()
+        return total
+
+
+def evaluate_point_mass(agent, seeds):
+    """Mean deterministic return and mean optimal return of PointMass over seeds."""
+    got, best = [], []
+    for s in seeds:
+        env = PointMass()
+        obs, _ = env.reset(seed=s)
+        best.append(env.optimal_return())
+        total, done = 0.0, False
+        while not done:
+            obs, r, term, trunc, _ = env.step(agent.act(obs))
+            total, done = total + r, term or trunc
+        got.append(total)
+    return float(np.mean(got)), float(np.mean(best))
 
 
 def test_mlp_backward_matches_finite_differences():
@@ -476,10 +510,11 @@ def _rollout(agent, n=256, seed=0):
 
 
 def test_kl_stop_ends_the_policy_steps_of_an_update_that_moves_too_far():
-    # At lr 0.05 the first full-batch steps move the policy far: the stop ends the policy's
-    # steps there, while the critic takes all of its own.
+    # Spinning Up's reading (sweep_stage2's subclass). At lr 0.05 the first full-batch steps
+    # move the policy far: the stop ends the policy's steps there, the critic takes all its own.
+    from experiments.studies.sweep_stage2 import SpinningUpPPO
     kw = dict(hidden=(16, 16), minibatch_size=256, epochs=20, lr_actor=0.05, seed=0)
-    free, stopped = ppo.PPO(4, 2, **kw), ppo.PPO(4, 2, target_kl=0.01, **kw)
+    free, stopped = ppo.PPO(4, 2, **kw), SpinningUpPPO(4, 2, target_kl=0.01, **kw)
     out_free = free.update(*_rollout(free))
     out_stopped = stopped.update(*_rollout(stopped))
     assert out_free["policy_steps"] == 20 and out_free["approx_kl"] > 0.015
@@ -501,7 +536,7 @@ def test_approx_kl_stays_finite_when_the_ratio_underflows_in_float32():
     obs, act, logp, adv, ret = _rollout(agent, n=64)
     far = (logp + 200.0).astype(np.float32)     # exp(logp - far) = exp(-200) is 0 in float32
     _, stats = agent.loss_and_grad(obs, act, far, adv, ret)
-    # The log's (rho - 1) - log rho = e^-200 - 1 + 200; target_kl's -log rho = 200.
+    # The log's (rho - 1) - log rho = e^-200 - 1 + 200; Spinning Up's -log rho = 200.
     assert np.isclose(stats["approx_kl"], 199.0, rtol=1e-4)
     assert np.isclose(stats["sample_kl"], 200.0, rtol=1e-4)
     near = logp + np.random.default_rng(0).normal(0, 0.3, len(logp))    # ratios both sides of 1
@@ -514,7 +549,7 @@ def test_approx_kl_stays_finite_when_the_ratio_underflows_in_float32():
 def test_annealing_switched_off_keeps_the_learning_rates():
     def final_lrs(anneal):
         agent = ppo.PPO(4, 2, rollout_steps=64, epochs=1, anneal_lr=anneal)
-        agent.learn(ppo.PointMass(0), total_steps=256, log_every=0)
+        agent.learn(PointMass(0), total_steps=256, log_every=0)
         return agent.actor_opt.lr, agent.critic_opt.lr
     assert final_lrs(False) == (3e-4, 3e-4)
     assert np.allclose(final_lrs(True), (3e-4 / 4, 3e-4 / 4))   # the 4th of 4 updates
@@ -522,13 +557,13 @@ def test_annealing_switched_off_keeps_the_learning_rates():
 
 def test_a_fixed_std_stays_fixed_and_follows_its_schedule():
     fixed = ppo.PPO(4, 2, rollout_steps=64, fixed_std=0.3, ent_coef=0.01)
-    history = fixed.learn(ppo.PointMass(0), total_steps=320, log_every=0)
+    history = fixed.learn(PointMass(0), total_steps=320, log_every=0)
     assert np.allclose([h["std"] for h in history], 0.3) and np.allclose(fixed.log_std,
                                                                           np.log(0.3))
     assert all(h["policy_steps"] == 10 * 1 for h in history)   # 10 epochs of one minibatch
     # PPO-PyTorch's schedule: 0.05 less every 128 steps, down to 0.2 (rounded to 4 digits)
     decayed = ppo.PPO(4, 2, rollout_steps=64, fixed_std=0.3, std_decay=(0.05, 128, 0.2))
-    history = decayed.learn(ppo.PointMass(0), total_steps=512, log_every=0)
+    history = decayed.learn(PointMass(0), total_steps=512, log_every=0)
     assert np.allclose([h["std"] for h in history], [0.3, 0.3, 0.25, 0.25, 0.2, 0.2, 0.2, 0.2])
     with pytest.raises(ValueError, match="std_decay"):
         ppo.PPO(4, 2, std_decay=(0.05, 128, 0.2))
@@ -575,8 +610,11 @@ def test_one_step_by_hand_is_updates_step_and_gradients_are_copies():
 
 
 def test_the_paper_protocols_std_falls_from_its_initial_std_over_each_run():
-    from experiments.protocols import PAPER_STD
-    for task, spec in PROTOCOLS["paper"].items():
+    # The schedule is a rule the runner resolves after the budget: the quick run's std falls
+    # over the quick run, the full run's over the full run.
+    from experiments.runner.protocols import PAPER_STD
+    for task, quick in ((t, q) for t in PROTOCOLS["paper"] for q in (False, True)):
+        spec = reproduce.run_settings("paper", task, quick=quick)
         for model in ("darc", "ppo"):
             steps, k = darc.TASKS[task]["steps"], darc.TASKS[task]["k"]
             decisions = spec[model]["episodes"] * steps // k
@@ -590,6 +628,7 @@ def test_the_paper_protocols_std_falls_from_its_initial_std_over_each_run():
 
 
 def test_rewards_to_go_and_normalised_monte_carlo_returns_by_hand():
+    from experiments.studies.sweep_stage2 import SpinningUpPPO    # Spinning Up's rewards-to-go
     rng = np.random.default_rng(4)
     T, n, gamma = 6, 2, 0.9
     rew, val = rng.standard_normal((T, n)), rng.standard_normal((T, n))
@@ -598,7 +637,7 @@ def test_rewards_to_go_and_normalised_monte_carlo_returns_by_hand():
     boot = rng.standard_normal(n)                    # V after the rollout's last step
     next_val = np.vstack([val[1:], boot[None]])
     next_val[2, 0] = 0.0                             # terminated there
-    spin = ppo.PPO(4, 2, gamma=gamma, gae_lambda=0.8, returns="rewards_to_go")
+    spin = SpinningUpPPO(4, 2, gamma=gamma, gae_lambda=0.8)
     adv, ret = spin.targets(rew, val, next_val, end)
     assert np.allclose(adv, ppo.compute_gae(rew, val, next_val, end, gamma, 0.8)[0])
     by_hand = np.zeros((T, n))
@@ -628,17 +667,18 @@ OURS_TRAINING = {
     "k1": [3, 5.696653808164309, -17.78405783019806, -1.0049359109735616, 0]}
 OURS_SCRIPT = """
 import json, darc
-from experiments.protocols import PROTOCOLS
+from experiments.runner.protocols import PROTOCOLS
 ours, cesn, out = PROTOCOLS["ours"], darc.fit_task_cesn("reach", n_reservoir=60), {}
+recipe = lambda kind: darc.RECIPES[kind]["darc"]["ppo_kw"]
 for name, task, episodes, ppo_kw in (
-        ("short", "reach", 400, ours["reach"]["darc"]["ppo_kw"]),
-        ("long", "obstacle", 60, ours["obstacle"]["darc"]["ppo_kw"]),
-        ("track", "reach", 400, ours["circle"]["darc"]["ppo_kw"]),
-        ("k1", "reach", 20, ours["reach"]["ppo_k1"]["ppo_kw"])):
+        ("short", "reach", 400, recipe("reaching")),
+        ("long", "obstacle", 60, recipe("obstacle")),
+        ("track", "reach", 400, recipe("tracking")),
+        ("k1", dict(darc.TASKS["reach"], k=1), 20, ours["reach"]["ppo_k1"]["ppo_kw"])):
     agent, history = darc.train(task, darc.target_sets(task)["test"][:8], episodes,
-                                cesn=None if name == "k1" else cesn, k=1 if name == "k1" else None,
+                                cesn=None if name == "k1" else cesn,
                                 num_envs=16, log_every=0, ppo_kw={**ppo_kw, "rollout_steps": 256},
-                                env_kw=None if name == "k1" else dict(action="context"))
+                                env_kw={} if name == "k1" else dict(action="context"))
     agent = agent.agent      # the PPO inside the trained darc.Model
     out[name] = [len(history), float(agent.actor.params.sum()), float(agent.critic.params.sum()),
                  float(agent.log_std.sum()),
@@ -652,7 +692,7 @@ def test_ours_ppo_settings_train_bit_for_bit_as_committed():
     run = subprocess.run([sys.executable, "-c", OURS_SCRIPT], cwd=HERE, capture_output=True,
                          text=True, timeout=120, env={**os.environ, **reproduce.NUMERIC_PINS})
     assert run.returncode == 0, run.stderr[-2000:]
-    assert json.loads(run.stdout) == OURS_TRAINING
+    assert json.loads(run.stdout.splitlines()[-1]) == OURS_TRAINING   # after train's notes
 
 
 def test_adam_minimises_a_quadratic_and_clipping_bounds_the_norm():
@@ -755,13 +795,14 @@ def test_a_rollout_that_cuts_an_episode_without_a_bootstrap_is_counted():
         history = agent.learn(_TwoEnds(), total_steps=2 * steps, log_every=0)
         assert [h["unbootstrapped_cuts"] for h in history] == cuts, returns
     # Every protocol whose reading does not bootstrap gives each env whole episodes.
-    for protocol in PROTOCOLS.values():
+    for protocol_name, protocol in PROTOCOLS.items():
         for task, spec in protocol.items():
             for model in ("darc", "ppo", "ppo_k1"):
                 run = spec.get(model)
-                if run is None or run["ppo_kw"].get("returns") != "normalized_mc":
+                if run is None or run.get("ppo_kw", {}).get("returns") != "normalized_mc":
                     continue
-                decisions = darc.TASKS[task]["steps"] // (run.get("k") or darc.TASKS[task]["k"])
+                run = reproduce.run_settings(protocol_name, task)[model]
+                decisions = darc.TASKS[task]["steps"] // run["k"]
                 per_env = run["ppo_kw"]["rollout_steps"] // run["num_envs"]
                 assert per_env % decisions == 0, (task, model)
 
@@ -871,10 +912,10 @@ def test_adam_is_torchs_update_step_for_step():
 
 def test_ppo_learns_point_mass():
     agent = ppo.PPO(4, 2, seed=0)
-    agent.learn([ppo.PointMass() for _ in range(8)], total_steps=40_000, log_every=0)
-    got, best = ppo.evaluate(agent, ppo.PointMass, range(1000, 1050))
+    agent.learn([PointMass() for _ in range(8)], total_steps=40_000, log_every=0)
+    got, best = evaluate_point_mass(agent, range(1000, 1050))
     random_agent = ppo.PPO(4, 2, seed=0)
-    untrained, _ = ppo.evaluate(random_agent, ppo.PointMass, range(1000, 1050))
+    untrained, _ = evaluate_point_mass(random_agent, range(1000, 1050))
     # near the optimum: within 20 % of the gap between doing nothing and the best policy
     assert got > best - 0.2 * (best - untrained), (got, best, untrained)
 
@@ -882,7 +923,7 @@ def test_ppo_learns_point_mass():
 def test_ppo_same_seed_same_history():
     def run():
         agent = ppo.PPO(4, 2, seed=3, rollout_steps=256)
-        hist = agent.learn([ppo.PointMass() for _ in range(4)], total_steps=1024, log_every=0)
+        hist = agent.learn([PointMass() for _ in range(4)], total_steps=1024, log_every=0)
         return [(h["mean_return"], h["pg_loss"], h["v_loss"], h["approx_kl"]) for h in hist]
     assert run() == run()
 
@@ -890,7 +931,7 @@ def test_ppo_same_seed_same_history():
 def test_ppo_accepts_a_vector_env_as_it_takes_a_list_of_envs():
     class VecPoint:      # the same task as ListVecEnv of PointMass, as one batched object
         def __init__(self, n):
-            self.num_envs, self.inner = n, ppo.ListVecEnv([ppo.PointMass() for _ in range(n)])
+            self.num_envs, self.inner = n, ppo.ListVecEnv([PointMass() for _ in range(n)])
         def reset(self, seed=None):
             return self.inner.reset(seed)
         def step(self, a):
@@ -898,13 +939,13 @@ def test_ppo_accepts_a_vector_env_as_it_takes_a_list_of_envs():
             return self.inner.step(a)
     a1, a2 = ppo.PPO(4, 2, seed=4, rollout_steps=256), ppo.PPO(4, 2, seed=4, rollout_steps=256)
     h1 = a1.learn(VecPoint(4), total_steps=1024, log_every=0)
-    h2 = a2.learn([ppo.PointMass() for _ in range(4)], total_steps=1024, log_every=0)
+    h2 = a2.learn([PointMass() for _ in range(4)], total_steps=1024, log_every=0)
     assert [h["pg_loss"] for h in h1] == [h["pg_loss"] for h in h2]
 
 
 def test_ppo_save_load_identical_actions(tmp_path):
     agent = ppo.PPO(4, 2, seed=5, rollout_steps=256)
-    agent.learn([ppo.PointMass() for _ in range(2)], total_steps=512, log_every=0)
+    agent.learn([PointMass() for _ in range(2)], total_steps=512, log_every=0)
     agent.save(tmp_path / "agent.npz")
     loaded = ppo.PPO.load(tmp_path / "agent.npz")
     obs = np.random.default_rng(5).standard_normal((20, 4))
@@ -926,7 +967,7 @@ def test_ppo_bad_input_and_nan_stop_training():
     with pytest.raises(ValueError, match="NaN"):
         agent.act([0.0, np.nan, 0.0, 0.0])
 
-    class NaNReward(ppo.PointMass):
+    class NaNReward(PointMass):
         def step(self, a):
             obs, r, te, tr, info = super().step(a)
             return obs, float("nan"), te, tr, info
@@ -988,27 +1029,6 @@ def test_cesn_reproduces_context_conditioned_sines():
     assert np.sqrt(np.mean((out - target) ** 2)) < 0.05
 
 
-def test_cesn_fits_its_input():
-    # Eq. 1's input u(t): the readout must recall the previous input, y(t) = u(t - 1).
-    rng = np.random.default_rng(7)
-    u = rng.uniform(-1, 1, (20, 80, 1))
-    demos = [{"context": np.zeros((80, 1)), "feedback": np.zeros((80, 0)), "input": ui,
-              "trajectory": np.vstack([[0.0], ui[:-1]])} for ui in u]
-    cesn = darc.CESN(1, 0, 1, n_input=1, n_reservoir=100, spectral_radius=0.5, ridge=1e-6,
-                     seed=0)
-    cesn.fit(demos, washout=5, augment=None)
-    test = rng.uniform(-1, 1, (3, 80, 1))
-    cesn.reset(3)
-    y = np.stack([cesn.step(np.zeros((3, 1)), u=test[:, t]) for t in range(80)], 1)
-    assert np.corrcoef(y[:, 5:, 0].ravel(), test[:, 4:-1, 0].ravel())[0, 1] > 0.95
-    with pytest.raises(ValueError, match="input"):
-        cesn.step(np.zeros((3, 1)))
-    with pytest.raises(ValueError, match="input must be finite with shape"):
-        cesn.step(np.zeros((3, 1)), u=np.zeros((2, 1)))
-    with pytest.raises(ValueError, match="input"):
-        cesn.fit([{k: v for k, v in demos[0].items() if k != "input"}])
-
-
 def test_cesn_bad_input_raises(tmp_path):
     cesn = darc.CESN(2, 4, 4, n_reservoir=20)
     with pytest.raises(ValueError, match="at least one demonstration"):
@@ -1036,15 +1056,14 @@ def test_cesn_bad_input_raises(tmp_path):
 
 
 def test_a_seed_gives_one_cesn_and_two_seeds_two():
-    paper, ours = PROTOCOLS["paper"], PROTOCOLS["ours"]
+    paper = PROTOCOLS["paper"]
     small = {**paper["reach"]["cesn"], "n_reservoir": 200}     # the paper's, at a third the size
     first, again, other = (darc.fit_task_cesn("reach", s, **small) for s in (0, 0, 1))
     assert first.n_feedback == 0 and first.config["seed"] == 0    # the paper's reaching CESN
     for name in ("W_x", "W_c", "W_b", "W_out"):
         assert np.array_equal(getattr(first, name), getattr(again, name))
         assert not np.allclose(getattr(first, name), getattr(other, name))
-    assert darc.fit_task_cesn("obstacle", 1, **{**ours["obstacle"]["cesn"],
-                                                "n_reservoir": 100}).n_feedback == 4
+    assert darc.fit_task_cesn("obstacle", 1, n_reservoir=100).n_feedback == 4
     # The reservoir is the same with any number of BLAS threads (the saved CESN keeps only
     # what fit() computed, and rebuilds W_x from the seed).
     code = ("import darc, sys; "
@@ -1100,18 +1119,18 @@ def test_task_env_actions_give_the_hand_computed_contexts_and_rewards():
         assert done[0] and len(tips) == 51 and obs.shape == (1, env.obs_dim)
         assert env.obs_dim == 12 + 2 * (action == "increment")
         # Replay by hand: the same CESN with the context held for 25 steps, the same arm.
-        arm = r2d.Reacher2D()
+        arm = r2d.Reacher2DVec(1)
         arm.reset(options={"target": goal[0]})
         cesn.reset(1)
-        by_hand, path, tip = [0.0, 0.0], 0.0, arm.fingertip
+        by_hand, path, tip = [0.0, 0.0], 0.0, arm.fingertip[0]
         for t in range(50):
             context = contexts[t // 25]
             assert np.allclose(seen[t // 25][t % 25], context, rtol=0, atol=1e-15)
-            u = cesn.step(context, np.concatenate([arm.q, arm.qdot])[None])[0, 2:]
+            u = cesn.step(context, np.hstack([arm.q, arm.qdot]))[:, 2:]
             arm.step(np.clip(u, -1, 1))
-            assert np.allclose(arm.fingertip, tips[t + 1])
-            path += np.linalg.norm(arm.fingertip - tip)
-            tip = arm.fingertip
+            assert np.allclose(arm.fingertip[0], tips[t + 1])
+            path += np.linalg.norm(arm.fingertip[0] - tip)
+            tip = arm.fingertip[0]
             d = np.linalg.norm(tip - goal[0])
             by_hand[t // 25] += -1.0 * d + 2.0 * (d < 0.005)       # alpha r_d + beta r_s
         if d < 0.01:                                                # terminal c - gamma L
@@ -1149,17 +1168,17 @@ def test_collision_penalty_and_circle_terminal_reward_by_hand():
     # Torque baseline (no CESN) swinging the arm through the obstacle: -10 per step in collision.
     task = darc.TASKS["obstacle"]
     goal = np.array([[0.17, 0.09]])
-    env = darc.TaskEnv("obstacle", goal, num_envs=1, k=5, autoreset=False)
+    env = darc.TaskEnv("obstacle", goal, num_envs=1, autoreset=False)
     env.reset(options={"goal_indices": [0]})
-    arm = r2d.Reacher2D(obstacle=task["obstacle"])
+    arm = r2d.Reacher2DVec(1, obstacle=task["obstacle"])
     arm.reset(options={"target": goal[0]})
     hits = 0
     for _ in range(4):
         _, r, _, _, info = env.step(np.array([[1.0, -0.3]]))
         by_hand, decision_hits = 0.0, 0
         for _ in range(5):
-            arm.step(np.array([1.0, -0.3]))
-            d, hit = np.linalg.norm(arm.fingertip - goal[0]), arm.in_collision()
+            arm.step(np.array([[1.0, -0.3]]))
+            d, hit = np.linalg.norm(arm.fingertip[0] - goal[0]), arm.in_collision()[0]
             by_hand += -0.5 * d + 1.0 * (d < 0.005) - 10.0 * hit
             decision_hits += hit
         assert np.isclose(r[0], by_hand) and info["collision_steps"][0] == decision_hits
@@ -1167,7 +1186,7 @@ def test_collision_penalty_and_circle_terminal_reward_by_hand():
     assert hits > 0
     # Circle: the terminal reward of the last decision is c - eta * (mean distance to the target).
     goals = darc.circle_goals()
-    env = darc.TaskEnv("circle", goals, num_envs=1, k=5, autoreset=False)
+    env = darc.TaskEnv("circle", goals, num_envs=1, autoreset=False)
     env.reset(options={"goal_indices": [0]})
     distances, total = [], 0.0
     for _ in range(60):
@@ -1236,11 +1255,11 @@ def test_success_curve_is_recorded_with_the_mean_action_and_ends_at_evaluate():
     sets = darc.target_sets("reach")
     cesn = darc.fit_task_cesn("reach", n_reservoir=60)
     settings = reproduce.run_settings("ours", "reach", episodes=1200)["darc"]
-    run = reproduce.run_model("reach", "darc", 0, cesn, sets, settings)
+    run = reproduce.run_model("reach", darc.task_spec("reach"), "darc", 0, cesn, sets, settings)
     episodes, successes = np.array(run["curve"]).T
     assert len(episodes) >= 5 and np.all(np.diff(episodes) > 0) and episodes[-1] <= 1200
     assert successes[-1] == np.sum(run["test"]["final_distance"] < darc.SUCCESS_RADIUS)
-    summary = reproduce.summarize("reach", [run])
+    summary = reproduce.summarize(darc.task_spec("reach"), [run])
     assert summary["darc"]["success_curve"][-1] == [int(episodes[-1]), summary["darc"]["success"]]
 
 
@@ -1315,7 +1334,7 @@ def test_a_task_dict_with_changed_fields_is_obeyed_everywhere():
     assert found["contexts"].shape == (3, 20, 2)
     model, history = darc.train(short, goal, 8, cesn=cesn, num_envs=4, log_every=0,
                                 ppo_kw=dict(rollout_steps=8))
-    assert model.k == 10 and model.task["steps"] == 20 and history[-1]["episodes"] == 8
+    assert model.task["k"] == 10 and model.task["steps"] == 20 and history[-1]["episodes"] == 8
     # An obstacle and a sector of the dict decide the targets and the collisions.
     blocked = dict(darc.TASKS["reach"], obstacle=((0.0, 0.12), 0.03), sector=(60.0, 120.0))
     sets = darc.target_sets(blocked)
@@ -1334,11 +1353,12 @@ def test_a_task_with_a_missing_unknown_or_bad_field_is_refused_by_name():
                        ({k: v for k, v in circle.items() if k != "radius"}, "missing radius"),
                        (dict(circle, colour="red"), "unknown colour"),
                        (dict(circle, center=(0.0, 0.1, 0.2)), "'center' must be two finite"),
-                       (dict(circle, radius=-0.05), "'radius' must be a finite positive"),
+                       (dict(circle, radius=-0.05), "'radius' must be a finite number > 0"),
                        (dict(circle, radius=float("nan")), "'radius' must be a finite"),
                        (dict(circle, k=7), "'k' \\(7\\) must divide 'steps' \\(300\\)"),
-                       (dict(circle, steps=2.5), "'steps' must be a finite positive whole"),
-                       (dict(circle, center=None), "'center' is None, but a tracking task"),
+                       (dict(circle, steps=2.5), "'steps' must be a positive integer"),
+                       (dict(circle, k=5.0), "'k' must be a positive integer, got 5.0"),
+                       (dict(circle, center=None), "'center' must be two finite numbers"),
                        (dict(circle, gamma_L=1.0), "'gamma_L' must be None in a tracking"),
                        (dict(circle, obstacle=(0.1, 0.1)), "'obstacle' must be a reacher2d"),
                        (dict(circle, center="ab"), "'center' must be two finite"),
@@ -1383,20 +1403,28 @@ def test_task_env_has_gymnasiums_spaces_reset_and_step():
     env.close()
     for bad, says in ((np.zeros((0, 2)), r"got \(0, 2\)"), (np.full((2, 2), np.nan), "NaN"),
                       (np.zeros((2, 3)), r"got \(2, 3\)"), (np.zeros((2, 7, 2)), r"\(2, 7, 2\)"),
-                      ([[0.1, 0.1], [0.1]], "array of numbers")):
+                      ([[0.1, 0.1], [0.1]], "numbers of shape"), ([0.0, 0.15], r"\[\[x, y\]\]")):
         with pytest.raises(ValueError, match="goals must.*" + says):
             darc.TaskEnv("reach", bad)
     with pytest.raises(ValueError, match="goals must"):      # not num_envs, which it derives
         darc.evaluate(darc.zero_action, "reach", np.zeros((0, 2)))
-    with pytest.raises(ValueError, match="cesn must be a darc.CESN"):
+    with pytest.raises(ValueError, match="cesn must be a fitted darc.CESN"):
         darc.TaskEnv("reach", goals, cesn="cesn")
-    with pytest.raises(ValueError, match="every demonstration"):
+    with pytest.raises(ValueError, match="needs at least one demonstration"):
         darc.CESN(2, 4, 4, n_reservoir=10).fit([1, 2, 3])
     for bad in (0, -2, 2.5):
         with pytest.raises(ValueError, match="num_envs"):
             darc.TaskEnv("reach", goals, num_envs=bad)
-    with pytest.raises(ValueError, match="k=7"):
-        darc.TaskEnv("reach", goals, k=7)
+    # Goals go in where the arm can take them: in reach, outside the obstacle; each refused by
+    # its index and (x, y), in metres (a target in centimetres is out of reach).
+    for task, bad, says in (("reach", [[0.1, 0.1], [0.5, 0.5]], r"goal 1 at \(0.5, 0.5\) m is "
+                             "out of the arm's reach"), ("reach", [[5.0, 10.0]], "goal 0 at"),
+                            ("obstacle", [[0.15, 0.05]], "goal 0 at \\(0.15, 0.05\\) m is "
+                             "inside the obstacle")):
+        for call in (lambda: darc.TaskEnv(task, bad), lambda: darc.evaluate_pd(task, bad),
+                     lambda: darc.train(task, bad, 1)):
+            with pytest.raises(ValueError, match=says):
+                call()
     for bad in (0, -5, 2.5):
         with pytest.raises(ValueError, match="episodes must be a positive integer"):
             darc.train("reach", goals, bad)
@@ -1410,24 +1438,17 @@ def test_a_model_is_one_file_that_evaluates_alone_and_refuses_other_options(tmp_
                               env_kw=env_kw, ppo_kw=dict(rollout_steps=16))
         model.save(tmp_path / "model.npz")
         loaded = darc.load_model(tmp_path / "model.npz")
-        assert loaded.options == model.options and loaded.k == 25
+        assert loaded.options == model.options and loaded.task["k"] == 25
         assert loaded.task == darc.task_spec("reach")
         ran = darc.evaluate(model.act, "reach", goals, cesn=net, env_kw=env_kw)
         assert np.array_equal(loaded.evaluate(goals)["paths"], ran["paths"])
-        assert np.array_equal(loaded.evaluate(goals, **env_kw)["paths"], ran["paths"])
-        with pytest.raises(ValueError, match="contradicts"):
-            loaded.evaluate(goals, action="offset")
-        with pytest.raises(ValueError, match="contradicts"):
-            loaded.evaluate(goals, k=5)
-        with pytest.raises(ValueError, match="unknown option foo"):
-            loaded.evaluate(goals, foo=1)
-    # A task of one's own travels in the file too.
-    mine = dict(darc.TASKS["circle"], center=(-0.02, 0.12), radius=0.05)
-    own = darc.Model(model.agent, mine, None, None, dict(time_left=True))
+    # A task of one's own travels in the file too, its k with it (k is the task's alone).
+    mine = dict(darc.TASKS["circle"], center=(-0.02, 0.12), radius=0.05, k=1)
+    own = darc.Model(model.agent, mine, None, dict(time_left=True))
     own.save(tmp_path / "own.npz")
     assert darc.load_model(tmp_path / "own.npz").task == darc.task_spec(mine)
     with pytest.raises(ValueError, match="the agent observes"):     # options that do not fit
-        darc.Model(model.agent, "reach", None, None, {})
+        darc.Model(model.agent, "reach", None, {})
 
 
 def test_truncated_or_foreign_files_are_refused_clearly(tmp_path):
@@ -1482,7 +1503,7 @@ def test_the_docstring_example_runs_in_a_folder_of_the_three_files_and_prints_it
     import re
     import textwrap
     doc = darc.__doc__
-    example = textwrap.dedent(doc[doc.index("    import os"):doc.index("\n\n(")])
+    example = textwrap.dedent(doc[doc.index("    import os"):doc.index("\n\nThe reproduction")])
     promised = [int(n) for n in re.findall(r"# (?:the CESN alone|DARC): (\d+) of the 64", example)]
     assert len(promised) == 2
     for name in ("darc.py", "reacher2d.py", "ppo_numpy.py"):
@@ -1512,21 +1533,20 @@ def test_darc_works_copied_with_the_arm_and_the_ppo_alone(tmp_path):
             "goals = darc.target_sets('reach')['test'][:4]; "
             "agent, history = darc.train('reach', goals, 64, cesn=cesn, num_envs=8, log_every=0, "
             "ppo_kw=dict(rollout_steps=64)); "
-            "print(darc.successes(darc.evaluate(agent.act, 'reach', goals, cesn=cesn)), "
-            "len(history))")
+            "print(darc.successes(agent.evaluate(goals)), len(history))")
     run = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
                          text=True, timeout=120, env={**os.environ, "PYTHONPATH": ""})
     assert run.returncode == 0, run.stderr[-2000:]
     # the copies compute what the project's files compute, in a process like this one
     here = subprocess.run([sys.executable, "-c", code], cwd=HERE, capture_output=True,
                           text=True, timeout=120)
-    assert run.stdout == here.stdout and run.stdout.split()[1] == "2"      # 2 updates
+    assert run.stdout == here.stdout and run.stdout.split()[-1] == "2"     # 2 updates
 
 
 def test_load_trained_reproduces_the_committed_reaching_success(tmp_path):
     # Evaluated as in the run: a fresh process with the pins and one BLAS thread, like a worker.
     for results in ("results", os.path.join("results", "paper")):
-        code = ("import numpy as np, darc, sys; from experiments import reproduce; "
+        code = ("import numpy as np, darc, sys; from experiments.runner import reproduce; "
                 "t = reproduce.load_trained('reach', sys.argv[1]); "
                 "goals = darc.target_sets('reach')['test']; "
                 "print(sum(darc.successes(m.evaluate(goals)) for m in t['darc']))")
@@ -1567,7 +1587,7 @@ def test_workers_load_numpy_pinned_and_a_process_that_loaded_it_first_is_not():
     assert {name: seen["env"][name] for name in reproduce.NUMERIC_PINS} == reproduce.NUMERIC_PINS
     if PINS_APPLY:   # NumPy's AVX-512 loops are off, whatever the CPU has
         assert not {"X86_V4", "AVX512_ICL", "AVX512_SPR"} & set(seen["simd"])
-    first = ("import numpy, json; from experiments import reproduce; "
+    first = ("import numpy, json; from experiments.runner import reproduce; "
              "print(json.dumps(reproduce.numeric_environment()))")
     env = {k: v for k, v in os.environ.items() if k not in reproduce.NUMERIC_PINS}
     run = subprocess.run([sys.executable, "-c", first], cwd=HERE, capture_output=True,
@@ -1632,7 +1652,8 @@ def test_the_command_refuses_what_a_protocol_lacks_before_anything_runs(tmp_path
 
 def test_the_readmes_figures_are_the_committed_runs_and_settings():
     import inspect
-    from experiments import protocols, readme_tables
+    from experiments.docs import readme_tables
+    from experiments.runner import protocols
     readme = open(os.path.join(HERE, "README.md")).read()
     assert len(readme) <= 10_000
     # The results tables, as readme_tables prints them from results/ and results/paper/.
@@ -1657,7 +1678,7 @@ def test_the_readmes_figures_are_the_committed_runs_and_settings():
     moved = max(abs(r["pymunk"]["success"] - r["mujoco"]["success"])
                 for r in ours if "n" in r["pymunk"])
     assert f"ours moves by {('no', 'one', 'two')[moved]} target at most" in text
-    # The differences table against experiments/appendix_table.py's committed output.
+    # The differences table against experiments/studies/appendix_table.py's committed output.
     appendix = open(os.path.join(HERE, "results", "sweeps", "appendix_table.md")).read()
     cell = lambda name: re.findall(r"\[(-?[\d.]+), (-?[\d.]+)\], ±([\d.]+)",
                                    appendix.split(f"| {name} |")[1].split("\n")[0])
@@ -1689,6 +1710,8 @@ def test_the_readmes_figures_are_the_committed_runs_and_settings():
     assert f"a fixed std of {protocols.PAPER_STD} ({std_cm:.0f} cm" in text
     assert (f"{len(darc.training_targets()[0])} ({len(darc.training_targets(darc.OBSTACLE)[0])}) "
             "demonstrated, 64 test" in text)
+    resolved = {p: {t: reproduce.run_settings(p, t) for t in darc.TASKS} for p in PROTOCOLS}
+    paper, mine = resolved["paper"], resolved["ours"]
     cesn = lambda p, task, key: p[task]["cesn"][key]
     assert (f"{cesn(paper, 'obstacle', 'n_reservoir')} units, leak "
             f"{cesn(paper, 'obstacle', 'leak')} (reaching: {cesn(paper, 'reach', 'n_reservoir')}, "
@@ -1701,7 +1724,7 @@ def test_the_readmes_figures_are_the_committed_runs_and_settings():
     assert cesn(paper, "circle", "ridge") == cesn(paper, "obstacle", "ridge")
     assert (f"one of its own on those demonstrations, ridge {cesn(mine, 'circle', 'ridge'):.0f}"
             in text)
-    std = protocols.paper_ppo(1000)
+    std = protocols.scaled_std(protocols.PAPER_STD, 1000)
     assert (f"two hidden layers of {protocols.PAPER_PPO['hidden'][0]} (64: 3 hours); a fixed std "
             f"{std['fixed_std']} falling to {std['std_decay'][2]:.3f}" in text)
     assert protocols.CIRCLE_ROLLOUT["rollout_steps"] == 33 * 60
@@ -1727,9 +1750,9 @@ def test_the_readmes_figures_are_the_committed_runs_and_settings():
 
 @slow
 def test_the_appendix_table_as_committed():
-    # experiments/appendix_table.py's table, as results/sweeps/appendix_table.md holds it (its
-    # --rule part takes minutes: the committed file keeps that run's output).
-    run = subprocess.run([sys.executable, "experiments/appendix_table.py"], cwd=HERE,
+    # experiments/studies/appendix_table.py's table, as results/sweeps/appendix_table.md holds it
+    # (its --rule part takes minutes: the committed file keeps that run's output).
+    run = subprocess.run([sys.executable, "-m", "experiments.studies.appendix_table"], cwd=HERE,
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
     committed = open(os.path.join(HERE, "results", "sweeps", "appendix_table.md")).read()
@@ -1747,8 +1770,10 @@ def test_the_readmes_own_task_runs_from_another_folder_and_prints_its_numbers(tm
     script = block + ('print(f"{darc.tracking_error(darc.load_model(\'my_circle.npz\')'
                       '.evaluate(goals), mine) * 1000:.1f} mm")\n')
     (tmp_path / "own.py").write_text(script)
+    for name in ("darc.py", "reacher2d.py", "ppo_numpy.py"):     # the three files alone
+        shutil.copy(os.path.join(HERE, name), tmp_path)
     run = subprocess.run([sys.executable, "own.py"], cwd=tmp_path, capture_output=True,
-                         text=True, timeout=600, env={**os.environ, "PYTHONPATH": HERE})
+                         text=True, timeout=600, env={**os.environ, "PYTHONPATH": ""})
     assert run.returncode == 0, run.stderr[-2000:]
     printed = [float(line.split()[0]) for line in run.stdout.splitlines() if line.endswith(" mm")]
     assert len(printed) == 3 and printed[2] == printed[1] and printed[1] < printed[0]
@@ -1829,17 +1854,29 @@ def test_every_task_of_both_protocols_runs_quick(tmp_path):
     assert (search / "reach.gif").exists() and (search / "reach_trajectories.png").exists()
 
 
-def test_show_settings_prints_the_protocols_literal():
+def test_show_settings_prints_every_setting_resolved():
     run = subprocess.run([sys.executable, "darc.py", "reach", "--show-settings"], cwd=HERE,
                          capture_output=True, text=True, timeout=60)
     assert run.returncode == 0, run.stderr[-2000:]
     table = json.loads(run.stdout)["reach"]
-    assert table == reproduce.run_settings("ours", "reach")
-    for model in ("darc", "ppo", "ppo_k1"):     # the literal, with the task's k where it has none
-        assert table[model] == {"env_kw": {}, "k": None,
-                                **json.loads(json.dumps(PROTOCOLS["ours"]["reach"][model]))}
-    assert table["darc"]["ppo_kw"]["epochs"] == 30 and table["ppo"]["ppo_kw"]["init_log_std"] == -4
-    assert table["cesn"]["n_reservoir"] == 600 and table["darc"]["env_kw"]["focus"] == 0.9
+    assert table == json.loads(json.dumps({"task": darc.task_json("reach"), "like": "reach",
+                                           **reproduce.run_settings("ours", "reach")}))
+    # Every PPO, TaskEnv and CESN setting is there, defaults included, as train() resolves it:
+    # the recipe of the task's kind where ours' protocol says nothing.
+    ppo_defaults = inspect.signature(ppo.PPO).parameters
+    for model, recipe in (("darc", darc.RECIPES["reaching"]["darc"]),
+                          ("ppo", darc.RECIPES["reaching"]["ppo"])):
+        assert set(table[model]["ppo_kw"]) == set(ppo_defaults) - {"obs_dim", "act_dim", "seed"}
+        assert table[model]["ppo_kw"]["lr_critic"] == recipe["ppo_kw"]["lr_critic"]
+        assert set(table[model]["env_kw"]) == {"action", "delta", "time_left", "focus"}
+        assert {**table[model]["env_kw"], **recipe["env_kw"]} == table[model]["env_kw"]
+    assert table["darc"]["k"] == 25 and table["ppo_k1"]["k"] == 1
+    assert table["cesn"]["ridge"] == darc.RECIPES["reaching"]["cesn"]["ridge"]
+    assert table["cesn"]["n_reservoir"] == inspect.signature(darc.CESN).parameters[
+        "n_reservoir"].default
+    obstacle = reproduce.run_settings("ours", "obstacle")
+    assert obstacle["darc"]["ppo_kw"]["lr_actor"] == ppo_defaults["lr_actor"].default
+    assert obstacle["cesn"]["ridge"] == darc.RECIPES["obstacle"]["cesn"]["ridge"]
     quick = reproduce.run_settings("paper", "obstacle", quick=True)
     assert quick["seeds"] == 1 and quick["darc"]["episodes"] == QUICK["episodes"]["obstacle"]
     assert quick["search"] == {"phases": 4, **QUICK["search"]}

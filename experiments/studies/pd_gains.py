@@ -1,23 +1,21 @@
 """The PD controller's demonstrations for a few gains: every task's training and test targets
 (darc.target_sets), reached from the home pose in the task's steps.
 
-    python experiments/pd_gains.py [KP,KD ...] [--speed RAD_S]
+    python -m experiments.studies.pd_gains [KP,KD ...] [--speed RAD_S]
     (default: reacher2d's KP, KD; --speed: the set-point's speed, default reacher2d.REF_SPEED)
 
 Per gains and target set: targets within 1 cm at the end, the steps to get there for good
 (median, max), collision steps, the largest |action|, the share of actions at the bound, and
 chatter: the share of steps whose action change reverses the last one's by more than 0.01."""
-import os
 import sys
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 # First: reproduce sets the numeric pins before NumPy loads, so they apply in this process.
-from experiments import reproduce  # noqa: E402, F401  (the project's root, one folder up)
+from experiments.runner import reproduce  # noqa: F401
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-import darc  # noqa: E402
-import reacher2d as r2d  # noqa: E402
+import darc
+import reacher2d as r2d
 
 
 def report(demos, targets):

@@ -6,19 +6,20 @@ it trained on) and of the 64 held-out ones, with the mean action, and its traini
 (wall and CPU; the runs go one at a time, each on one thread). The ppo_numpy rows are then
 compared with the committed run of results/: per seed, its saved models' successes and the
 policy std after the last update (summary.json's per-seed history), and the pooled totals.
-Under the numeric pins (experiments/reproduce.py) they are the same numbers.
+Under the numeric pins (experiments/runner/reproduce.py) they are the same numbers.
 
 Needs PyTorch and stable-baselines3, which the project itself never imports; in a side venv,
 from the project's folder:
 
     d=/tmp/sb3-venv; python -m venv $d
     $d/bin/pip install torch==2.13.0 stable-baselines3 -r requirements.txt
-    nohup nice -n 10 $d/bin/python experiments/sb3_stage2.py > /tmp/sb3_stage2.log 2>&1 &
+    nohup nice -n 10 $d/bin/python -m experiments.checks.sb3_stage2 > /tmp/sb3_stage2.log 2>&1 &
 
 (torch: a CPU build, 2.13.0+cpu, where pip can find one; PyPI's Linux wheel is the CUDA one,
 gigabytes.) An optional argument EPISODES replaces the protocol's 20,000 (a quick check). It
 trains 2 learners x 2 seeds one run at a time, prints the rows, a markdown table and the
-comparison, and writes the rows to results/sweeps/sb3_stage2.jsonl. Measured at commit 29be339,
+comparison, and writes the rows to OUT/sb3_stage2.jsonl (--out OUT, by default a new folder in
+runs/; `--out results/sweeps --overwrite` refreshes the committed log). Measured at commit 29be339,
 before ppo_numpy took torch's Adam and CleanRL's clips (19,968 episodes, one shared 2-core
 machine): SB3 116/128 test and 104/128 held-out, 122 s per run; ppo_numpy 115/128 and 110/128
 (the run committed then, seed by seed), 68 s per run; about 7 minutes in all.
@@ -55,27 +56,26 @@ eps larger by 1 / sqrt(1 - 0.999^t) (32x at the first step, under 1 % more after
 never acts on (of 40,000); float32 against float64; and the random streams (torch's and NumPy's
 global generator against ppo_numpy's one generator, torch's QR against ppo_numpy's SVD for the
 orthogonal weights), so no run is the other's bit for bit."""
+import argparse
 import inspect
 import json
 import os
-import sys
 import time
 import warnings
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 # First: reproduce sets the numeric pins before NumPy (and PyTorch) load, so that ppo_numpy's
 # runs are the committed ones bit for bit.
-from experiments import reproduce  # noqa: E402  (the project's root, one folder up)
-from experiments.protocols import PROTOCOLS  # noqa: E402
+from experiments.runner import reproduce
+from experiments.runner.protocols import PROTOCOLS
 
-import gymnasium  # noqa: E402
-import numpy as np  # noqa: E402
-import stable_baselines3 as sb3  # noqa: E402
-import torch  # noqa: E402
-from stable_baselines3.common.vec_env import VecEnv, VecNormalize  # noqa: E402
+import gymnasium
+import numpy as np
+import stable_baselines3 as sb3
+import torch
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-import darc  # noqa: E402
-import ppo_numpy  # noqa: E402
+import darc
+import ppo_numpy
 
 SETTINGS = PROTOCOLS["ours"]["reach"]
 # Every setting of ppo_numpy's run: the protocol's over PPO's defaults (CleanRL's).
@@ -83,7 +83,6 @@ PPO_KW = {**{name: p.default for name, p in inspect.signature(ppo_numpy.PPO).par
           **SETTINGS["darc"]["ppo_kw"]}
 # TaskEnv does not render: SB3's VecEnv warns that it takes its render_mode as None.
 warnings.filterwarnings("ignore", "The `render_mode` attribute is not defined")
-LOG = os.path.join(reproduce.ROOT, "results", "sweeps", "sb3_stage2.jsonl")
 COMMITTED = os.path.join(reproduce.ROOT, "results")    # the reference run, `python darc.py`
 
 
@@ -134,7 +133,7 @@ def check_translation(ppo):
     if not (ppo["lr_actor"] == ppo["lr_critic"] and ppo["anneal_lr"] and ppo["normalize_obs"]
             and ppo["scale_rewards"] and ppo["returns"] == "gae" and ppo["adam_eps"] == 1e-5
             and ppo["hidden"] == (64, 64) and ppo["fixed_std"] is None
-            and ppo["target_kl"] is None and not ppo["tanh_mean"]):
+            and not ppo["tanh_mean"]):
         raise ValueError(f"the docstring's translation does not cover these settings: {ppo}")
 
 
@@ -247,7 +246,7 @@ def comparison(rows, entry, per_seed):
     return "\n".join(lines)
 
 
-def main(episodes):
+def main(episodes, log):
     torch.set_num_threads(1)    # one core for the run: the machine has two, and is shared
     sets = darc.target_sets("reach")
     cesns = [darc.fit_task_cesn("reach", seed, **SETTINGS["cesn"])
@@ -257,11 +256,20 @@ def main(episodes):
         for seed, cesn in enumerate(cesns):
             rows.append(run(learner, train, seed, cesn, sets, episodes))
             print(json.dumps(rows[-1]), flush=True)
-    with open(LOG, "w") as f:
+    with open(log, "w") as f:
         f.writelines(json.dumps(row) + "\n" for row in rows)
     entry, per_seed = committed_runs(sets)
-    print(f"\n{table(rows, entry)}\n\n{comparison(rows, entry, per_seed)}")
+    print(f"\n{table(rows, entry)}\n\n{comparison(rows, entry, per_seed)}\n\nrows in "
+          f"{os.path.relpath(log, reproduce.ROOT)}")
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else SETTINGS["darc"]["episodes"])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("episodes", nargs="?", type=int, default=SETTINGS["darc"]["episodes"],
+                        help="training episodes per run (default: the protocol's)")
+    parser.add_argument("--out", help="folder for sb3_stage2.jsonl (default: a new one in "
+                        "runs/); results/sweeps holds the committed log")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the log in --out if there is one")
+    args = parser.parse_args()
+    main(args.episodes, reproduce.fresh_log("sb3_stage2", args.out, args.overwrite))

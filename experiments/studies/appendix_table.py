@@ -1,8 +1,8 @@
 """The demonstrations' feedback ranges and their +-5 % noise, beside the paper's Appendix table;
 then a start pose and a PD set-point speed chosen by a stated rule, and what they do to stage 1.
 
-    python experiments/appendix_table.py            # the table only: a few seconds
-    python experiments/appendix_table.py --rule     # + the rule's search and stage 1: 7 min
+    python -m experiments.studies.appendix_table          # the table only: a few seconds
+    python -m experiments.studies.appendix_table --rule   # + the rule's search and stage 1: 7 min
 
 The table: for each task's demonstrations (darc.fit_task_cesn's: the PD controller from
 reacher2d.HOME_Q to the training targets, the set-point moving at reacher2d.REF_SPEED), each
@@ -25,19 +25,17 @@ least as good. The CESN alone starts from the pose it was demonstrated from. Sta
 shown from Reacher-v5's reset centre at today's speed, for comparison.
 """
 import argparse
-import os
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 # First: reproduce sets the numeric pins before NumPy loads, so they apply in this process.
-from experiments import reproduce  # noqa: E402, F401  (the project's root, one folder up)
-from experiments.protocols import PROTOCOLS  # noqa: E402
+from experiments.runner import reproduce  # noqa: F401
+from experiments.runner.protocols import PROTOCOLS
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-import darc  # noqa: E402
-import reacher2d as r2d  # noqa: E402
+import darc
+import reacher2d as r2d
 
 CHANNELS = ("q1 (rad)", "q2 (rad)", "q̇1 (rad/s)", "q̇2 (rad/s)")
 # The paper's Appendix table: each feedback channel's range (low, high).

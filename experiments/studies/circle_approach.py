@@ -4,18 +4,17 @@ training and test targets, the CESN alone (seed 0) on the obstacle task and on t
 cross-entropy search over three offsets held for the circle's first 6 decisions (the CESN alone
 after them). Errors are the mean radial error of the first 30 steps and of the 270 after.
 
-    python experiments/circle_approach.py [SPEED ...]     (rad/s; default 3 4.5 6, 6 the project's)"""
-import os
+    python -m experiments.studies.circle_approach [SPEED ...]
+    (rad/s; default 3 4.5 6, 6 the project's)"""
 import sys
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 # First: reproduce sets the numeric pins before NumPy loads, so they apply in this process.
-from experiments import reproduce  # noqa: E402, F401  (the project's root, one folder up)
+from experiments.runner import reproduce  # noqa: F401
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-import darc  # noqa: E402
-import reacher2d as r2d  # noqa: E402
+import darc
+import reacher2d as r2d
 
 # The CESN the record's table was measured with: 300 units (the circle's own, protocols.py's,
 # has 600), spectral radius 0.5, leak 1, scales 0.3, ridge 1; feedback and the relabelled

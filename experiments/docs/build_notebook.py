@@ -1,5 +1,5 @@
-"""Build demo.ipynb from the cells below: `python experiments/build_notebook.py`, then run it
-headless to store its outputs (README: the notebook)."""
+"""Build demo.ipynb from the cells below: `python -m experiments.docs.build_notebook` (from the
+project's folder), then run it headless to store its outputs (README: the notebook)."""
 import nbformat
 
 cells = []
@@ -43,8 +43,8 @@ from IPython.display import Image, Markdown, display
 import darc
 import ppo_numpy
 import reacher2d as r2d
-from experiments import figures, reproduce
-from experiments.protocols import PAPER_STD, PROTOCOLS
+from experiments.runner import figures, reproduce
+from experiments.runner.protocols import PAPER_STD, PROTOCOLS
 
 RESULTS = {"paper": "results/paper", "ours": "results"}   # the committed runs
 t_start = time.perf_counter()
@@ -118,8 +118,10 @@ input u. The two protocols fit different CESNs:
   1e-6); on the other tasks it feeds back the joints too (300 units, leak 0.3), with Appendix
   A's 10 noisy copies and clean outputs (`augment="paper"`).
 
-Every number is in `experiments/protocols.py`; each training seed s has its own CESN,
-`darc.fit_task_cesn(task, s, **PROTOCOLS[protocol][task]["cesn"])`.
+Ours is `darc.fit_task_cesn(task, s)`'s default (the recipe of the task's kind,
+`darc.RECIPES`); the paper's changes are in `experiments/runner/protocols.py`, and
+`python darc.py --show-settings` prints every setting resolved. Each training seed s has its
+own CESN.
 ''')
 md(r'''
 ### Eq. 3 by hand
@@ -214,7 +216,7 @@ arm's reach: the paper gives no scale), so an untrained policy (a = 0) starts at
 in ours it moves an offset from the target, c = target + 0.2 m · o, where o starts at 0 and each
 action adds d · a to it (`action="increment"`; on the circle the action is o itself,
 `"offset"`), so a = 0 is the CESN alone. Every other setting of both is in
-`experiments/protocols.py`, and the README's differences table lists them beside the paper's.
+`experiments/runner/protocols.py`, and the README's differences table lists them beside the paper's.
 ''')
 md(r'''
 ### One episode by hand
@@ -249,7 +251,7 @@ for decision in range(env.steps // env.k):
 assert done[0] and d[-1] < darc.SUCCESS_RADIUS and terminal > 0   # the terminal reward was paid
 # Ours' "increment" action extends the state by the offset so far and the share of the episode left.
 ours_env = darc.TaskEnv("reach", goal, num_envs=1, cesn=cesn, autoreset=False,
-                        **PROTOCOLS["ours"]["reach"]["darc"]["env_kw"])
+                        **darc.RECIPES["reaching"]["darc"]["env_kw"])
 print("ours' observation:", ours_env.reset()[0].shape[1], "numbers, the last three",
       ours_env.step(np.array([[0.5, -0.5]]))[0][0, -3:])
 ''')
@@ -268,9 +270,9 @@ by hand against `PPO.gradients`, one optimiser step (`PPO.apply_gradients`: the 
 clipped at 0.5, then Adam) by hand, and the objective again, now with ρ ≠ 1.
 ''')
 code(r'''
-agent = ppo_numpy.PPO(ours_env.obs_dim, 2, seed=0, **PROTOCOLS["ours"]["reach"]["darc"]["ppo_kw"])
+agent = ppo_numpy.PPO(ours_env.obs_dim, 2, seed=0, **darc.RECIPES["reaching"]["darc"]["ppo_kw"])
 env = darc.TaskEnv("reach", sets["test"], num_envs=64, cesn=cesn, seed=0,
-                   **PROTOCOLS["ours"]["reach"]["darc"]["env_kw"])
+                   **darc.RECIPES["reaching"]["darc"]["env_kw"])
 obs, _ = env.reset()
 x = agent.normalize(obs)                       # running statistics, still at their start
 mu, std = agent.mean(x)[0], np.exp(agent.log_std)
@@ -345,16 +347,16 @@ for protocol in ("ours", "paper"):
     for ax, task in zip(axes, darc.TASKS):
         summary = {m: s for m, s in summaries[protocol][task].items() if m in reproduce.MODELS}
         for model, s in summary.items():
-            curve = s.get("tracking_error_curve" if task == "circle" else "success_curve")
-            scale = 1000 if task == "circle" else 1 / s["n"]
+            curve = s.get("tracking_error_curve" if darc.kind(darc.task_spec(task)) == "tracking" else "success_curve")
+            scale = 1000 if darc.kind(darc.task_spec(task)) == "tracking" else 1 / s["n"]
             if curve:
                 e, v = np.array(curve).T
                 ax.plot(e, v * scale, "o-", ms=3, color=figures.COLORS[model], label=model)
             else:
-                level = s["tracking_error_mean"] if task == "circle" else s["success"]
+                level = s["tracking_error_mean"] if darc.kind(darc.task_spec(task)) == "tracking" else s["success"]
                 ax.axhline(level * scale, color=figures.COLORS[model], ls="--", lw=1, label=model)
         ax.set_title(f"{protocol}: {task}")
-        ax.set_ylabel("tracking error (mm)" if task == "circle" else "share within 1 cm")
+        ax.set_ylabel("tracking error (mm)" if darc.kind(darc.task_spec(task)) == "tracking" else "share within 1 cm")
         ax.set_xlabel("training episodes")
         ax.legend(fontsize=7)
     plt.show()
@@ -388,8 +390,8 @@ for row, task in zip(axes, darc.TASKS):
         for i, path in enumerate(r["paths"]):
             ax.plot(*path.T, color=f"C{i}", lw=1)
             g = goals[i].reshape(-1, 2)
-            ax.plot(*g.T, "k--" if task == "circle" else "kx", lw=0.8, ms=6)
-        score = (f"{darc.tracking_error(r, task) * 1000:.1f} mm" if task == "circle"
+            ax.plot(*g.T, "k--" if darc.kind(darc.task_spec(task)) == "tracking" else "kx", lw=0.8, ms=6)
+        score = (f"{darc.tracking_error(r, task) * 1000:.1f} mm" if darc.kind(darc.task_spec(task)) == "tracking"
                  else f"{darc.successes(r)}/{len(goals)} within 1 cm")
         ax.set_title(f"{task}, {name}: {score}", fontsize=9)
         ax.set_xticks([]); ax.set_yticks([])
@@ -497,18 +499,16 @@ CESN (seed 0, stage 1 of ours' circle run, fitted to the obstacle task's point-t
 demonstrations) tracks a circle it was never shown: radius 4 cm instead of 7, centred at
 (-3, 13) cm instead of (0, 11). Alone, with the moving target as its context, it lags and cuts
 the circle short. DARC's stage 2 trains on the new circle here, from scratch, at ours' circle
-settings for 1,536 episodes (a whole number of PPO updates; 30-65 s on a 2-core AMD EPYC), and
-tracks it more closely.
+settings (`darc.train`'s defaults for a tracking task) for 1,536 episodes (a whole number of
+PPO updates; 30-65 s on a 2-core AMD EPYC), and tracks it more closely.
 Change `my_task` and run the cell again to try another circle: the arm must be able to reach it
 (1 to 21 cm from the base).
 ''')
 code(r'''
 my_task = dict(darc.TASKS["circle"], center=(-0.03, 0.13), radius=0.04)   # metres
 net, goals = trained["ours"]["circle"]["cesn"][0], darc.circle_goals(my_task)
-spec = PROTOCOLS["ours"]["circle"]["darc"]       # offset actions, 64 arms, its PPO settings
-t0 = time.perf_counter()
-model, history = darc.train(my_task, goals, 1536, cesn=net, seed=0, num_envs=spec["num_envs"],
-                            env_kw=spec["env_kw"], ppo_kw=spec["ppo_kw"], log_every=0)
+t0 = time.perf_counter()       # darc.train's defaults: the recipe for a tracking task
+model, history = darc.train(my_task, goals, 1536, cesn=net, seed=0, log_every=0)
 print(f"stage 2 on my_task: {history[-1]['episodes']} episodes in {time.perf_counter() - t0:.0f} s")
 runs = {"pd": darc.evaluate_pd(my_task, goals),
         "cesn": darc.evaluate(darc.zero_action, my_task, goals, cesn=net),

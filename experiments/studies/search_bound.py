@@ -3,26 +3,23 @@ obstacle task takes minutes per seed): for each seed's CESN of a protocol, the t
 test and held-out sets that darc.search_contexts brings within 1 cm with no collision step.
 Appends one JSON line per seed, set and strength to LOG and prints the table of LOG.
 
-    python experiments/search_bound.py PROTOCOL TASK LOG [--seeds N] [--first-seed S]
+    python -m experiments.studies.search_bound PROTOCOL TASK LOG [--seeds N] [--first-seed S]
         [--strength PHASES,POPULATION,ITERATIONS ...] [--cesn JSON]
         [--action offset|context]
 
 --first-seed S runs seeds S to N - 1 only, to add seeds to a log that has the first S."""
 import argparse
 import json
-import os
-import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 # First: reproduce sets the numeric pins before NumPy loads (in this process and the workers).
-from experiments import reproduce  # noqa: E402  (the project's root, one folder up)
-from experiments.protocols import PROTOCOLS  # noqa: E402
-from experiments.sweep_stage2 import JOINTS  # noqa: E402
+from experiments.runner import reproduce
+from experiments.runner.protocols import PROTOCOLS
+from experiments.studies.sweep_stage2 import JOINTS
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-import darc  # noqa: E402
+import darc
 
 
 def job(protocol, task, seed, part, phases, population, iterations, cesn_kw, action):

@@ -44,11 +44,11 @@ import numpy as np  # noqa: E402  (after the pins)
 
 import darc  # noqa: E402
 import ppo_numpy  # noqa: E402
-from experiments import figures  # noqa: E402
-from experiments.protocols import (  # noqa: E402
-    ON_REQUEST, PAPER_RESULTS, PROTOCOLS, QUICK, TRAINED)
+from experiments.runner import figures  # noqa: E402
+from experiments.runner.protocols import (  # noqa: E402
+    ON_REQUEST, PAPER_RESULTS, PROTOCOLS, QUICK, TRAINED, scaled_std)
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # the project's folder
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))  # the project, 2 up
 MODELS = ("pd", "cesn", "search", "darc", "ppo", "ppo_k1")
 CURVE_POINTS = 10     # test-set evaluations during each training run
 HISTORY = ("episodes", "std", "approx_kl", "policy_steps", "unbootstrapped_cuts")  # per update
@@ -84,27 +84,22 @@ def worker_pool(workers):
 # ---------------------------------------------------------------------------------------
 # One model with one seed, in a worker
 # ---------------------------------------------------------------------------------------
-def task_score(task, result):
-    """What the tables report: successes within 1 cm, or for the circle the tracking error (m)."""
-    return darc.tracking_error(result, task) if task == "circle" else darc.successes(result)
-
-
-def stage1(task, seed, cesn_settings):
-    """A seed's CESN (darc.fit_task_cesn with the protocol's settings), the task's target sets
-    and the CESN alone on each of them: (cesn, sets, run, {set: task_score})."""
+def stage1(name, task, seed, cesn_settings):
+    """A seed's CESN (darc.fit_task_cesn with the run's settings), the task's target sets and
+    the CESN alone on each of them: (cesn, sets, run, {set: darc.score})."""
     t0 = time.perf_counter()
     cesn = darc.fit_task_cesn(task, seed, **cesn_settings)
     sets = darc.target_sets(task)
     results = {name: darc.evaluate(darc.zero_action, task, goals, cesn=cesn)
                for name, goals in sets.items()}
-    run = {"task": task, "model": "cesn", "seed": seed, "test": results["test"],
+    run = {"task": name, "model": "cesn", "seed": seed, "test": results["test"],
            "heldout": results.get("heldout"), "curve": [], "history": None,
            "seconds": time.perf_counter() - t0, "episodes": 0,
            "environment": numeric_environment()}
-    return cesn, sets, run, {name: task_score(task, r) for name, r in results.items()}
+    return cesn, sets, run, {which: darc.score(r, task) for which, r in results.items()}
 
 
-def run_model(task, model, seed, cesn, sets, settings=None, save_dir=None):
+def run_model(name, task, model, seed, cesn, sets, settings=None, save_dir=None):
     """One model with one seed (and that seed's CESN): the PD controller, the search (settings:
     its strength), or a trained model (settings: its entry of PROTOCOLS), trained and then
     evaluated with its mean action, also CURVE_POINTS times during training. Returns the run:
@@ -117,36 +112,37 @@ def run_model(task, model, seed, cesn, sets, settings=None, save_dir=None):
         test, held = (darc.search_contexts(task, sets[s], cesn, seed=seed, **settings)
                       for s in ("test", "heldout"))
     else:
-        episodes, k, env_kw = settings["episodes"], settings["k"], settings["env_kw"]
+        episodes, env_kw = settings["episodes"], settings["env_kw"]
+        task = dict(task, k=settings["k"])         # ppo_k1: the task acting at every step
         net = cesn if model == "darc" else None
         every = max(1, episodes // CURVE_POINTS)
-        run = lambda agent, goals: darc.evaluate(agent.act, task, goals, cesn=net, k=k,
-                                                 env_kw=env_kw)
+        run = lambda agent, goals: darc.evaluate(agent.act, task, goals, cesn=net, env_kw=env_kw)
 
-        # the log's test figure: reaching's successes, or the circle's error in mm as the tables
-        score = (lambda v: f"{v * 1000:.2f} mm") if task == "circle" else (lambda v: f"{v:.4g}")
+        # the log's test figure: reaching's successes, or tracking's error in mm as the tables
+        tracking = darc.kind(darc.task_spec(task)) == "tracking"
+        score = (lambda v: f"{v * 1000:.2f} mm") if tracking else (lambda v: f"{v:.4g}")
 
         def progress(agent, entry):
             if entry["episodes"] >= every * (len(curve) + 1):
-                curve.append((entry["episodes"], task_score(task, run(agent, sets["test"]))))
-                print(f"  {task:8s} {model:6s} seed {seed}  episodes {entry['episodes']:6d}/"
+                curve.append((entry["episodes"], darc.score(run(agent, sets["test"]), task)))
+                print(f"  {name:8s} {model:6s} seed {seed}  episodes {entry['episodes']:6d}/"
                       f"{episodes}  mean return {entry['mean_return']:8.2f}  test "
                       f"{score(curve[-1][1])}  std {entry['std']:.3g}  "
                       f"{time.perf_counter() - t0:6.1f} s", flush=True)
 
-        agent, updates = darc.train(task, sets["test"], episodes, cesn=net, k=k, seed=seed,
+        agent, updates = darc.train(task, sets["test"], episodes, cesn=net, seed=seed,
                                     num_envs=settings["num_envs"], env_kw=env_kw,
                                     ppo_kw=settings["ppo_kw"], callback=progress, log_every=0)
         test, trained = run(agent, sets["test"]), updates[-1]["episodes"]   # whole updates
         if not curve or curve[-1][0] != updates[-1]["episodes"]:
-            curve.append((updates[-1]["episodes"], task_score(task, test)))
+            curve.append((updates[-1]["episodes"], darc.score(test, task)))
         # Per update: the policy's std, the approximate KL of its steps, how many it took.
         history = {key: [round(u[key], 6) if key != "episodes" else u[key] for u in updates]
                    for key in HISTORY}
         held = run(agent, sets["heldout"]) if "heldout" in sets else None
         if save_dir is not None:    # one file (darc.Model): the agent, task, options and CESN
-            agent.save(os.path.join(save_dir, f"{task}_{model}_seed{seed}.npz"))
-    return {"task": task, "model": model, "seed": seed, "test": test, "heldout": held,
+            agent.save(os.path.join(save_dir, f"{name}_{model}_seed{seed}.npz"))
+    return {"task": name, "model": model, "seed": seed, "test": test, "heldout": held,
             "curve": curve, "history": history, "seconds": time.perf_counter() - t0,
             "episodes": trained, "environment": numeric_environment()}
 
@@ -160,7 +156,8 @@ def mean_sem(x):
 
 
 def summarize(task, runs):
-    """One summary.json entry per model: the test episodes of all seeds pooled."""
+    """One summary.json entry per model: the test episodes of all seeds pooled. task: a dict."""
+    tracking = darc.kind(darc.task_spec(task)) == "tracking"
     out = {}
     for model in MODELS:
         mine = [r for r in runs if r["model"] == model]
@@ -174,7 +171,7 @@ def summarize(task, runs):
                  "train_seconds": float(np.mean([r["seconds"] for r in mine]))}
         entry["final_distance_mean"], entry["final_distance_sem"] = mean_sem(d)
         entry["path_length_mean"], entry["path_length_sem"] = mean_sem(cat("path_length"))
-        if task == "circle":   # one value per run (the errors within a run are correlated)
+        if tracking:   # one value per run (the errors within a run are correlated)
             per_run = [darc.tracking_error(r["test"], task) for r in mine]
             entry["tracking_error_mean"], entry["tracking_error_sem"] = mean_sem(per_run)
         if mine[0]["heldout"] is not None:
@@ -187,7 +184,7 @@ def summarize(task, runs):
         if mine[0]["curve"]:   # the seeds' curves share their episode counts
             curves = np.array([r["curve"] for r in mine], float)   # (seeds, points, 2)
             episodes = curves[0, :, 0].astype(int).tolist()
-            if task == "circle":   # the seeds' mean error; successes add up like "success"
+            if tracking:   # the seeds' mean error; successes add up like "success"
                 values, key = curves[:, :, 1].mean(0).tolist(), "tracking_error_curve"
             else:
                 values, key = curves[:, :, 1].sum(0).astype(int).tolist(), "success_curve"
@@ -197,21 +194,21 @@ def summarize(task, runs):
     return out
 
 
-def headline(task, s):
+def headline(s):
     """A model's figure in the tables: test targets within 1 cm (of how many, and the share),
-    or the circle's tracking error."""
-    if task == "circle":
+    or a tracking task's error."""
+    if "tracking_error_mean" in s:
         return f"{s['tracking_error_mean'] * 1000:.2f} ± {s['tracking_error_sem'] * 1000:.2f} mm"
     return f"{s['success']}/{s['n']} ({100 * s['success'] / s['n']:.0f} %)"
 
 
-def markdown_table(task, summary):
+def markdown_table(name, summary):
     rows = ["| model | this run | paper | final distance (mm) | path length (m) | collision "
             "steps | held-out | episodes trained/run | train s/run |", "|" + " --- |" * 9]
     for model, s in summary.items():
-        here = headline(task, s)
+        here = headline(s)
         held = f"{s['heldout_success']}/{s['heldout_n']}" if "heldout_n" in s else "-"
-        rows.append(f"| {model} | {here} | {PAPER_RESULTS[task].get(model, '-')} | "
+        rows.append(f"| {model} | {here} | {PAPER_RESULTS.get(name, {}).get(model, '-')} | "
                     f"{s['final_distance_mean'] * 1000:.1f} ± {s['final_distance_sem'] * 1000:.1f}"
                     f" | {s['path_length_mean']:.3f} ± {s['path_length_sem']:.3f} | "
                     f"{s['collision_steps']} | {held} | {s['train_episodes']} | "
@@ -234,9 +231,8 @@ def load_trained(task, directory="results", seeds=None):
     options and CESN: model.evaluate(goals). Seed s of a model ran with CESN s. A relative
     directory that is not one from here is read from the project's folder ("results",
     "results/paper": the committed runs)."""
-    if not isinstance(task, str) or task not in darc.TASKS:
-        raise ValueError(f"load_trained takes a task's name, one of {', '.join(darc.TASKS)}; "
-                         f"got {task!r}")
+    if not isinstance(task, str):
+        raise ValueError(f"load_trained takes a task's name (a key of summary.json), got {task!r}")
     if not os.path.isabs(directory) and not os.path.isdir(directory):
         directory = os.path.join(ROOT, directory)
     try:
@@ -264,30 +260,63 @@ def summary_json(summary):
 # ---------------------------------------------------------------------------------------
 # A task's run, and the command line
 # ---------------------------------------------------------------------------------------
-def run_settings(protocol, task, quick=False, episodes=None):
-    """A protocol's settings for a task (PROTOCOLS), with --quick's or --episodes' budget, each
-    trained model's with its TaskEnv options and k, where the literal leaves them out."""
-    spec = json.loads(json.dumps(PROTOCOLS[protocol][task]))     # a copy (tuples as lists)
+def defaults(function, skip=()):
+    """A function's (or class's) keyword defaults, but those in skip."""
+    return {k: p.default for k, p in inspect.signature(function).parameters.items()
+            if p.default is not inspect.Parameter.empty and k not in skip}
+
+
+def like_of(task, protocol="ours"):
+    """The protocol's task of the same kind as `task` (darc.kind), whose settings it runs with."""
+    return next(t for t in PROTOCOLS[protocol]
+                if darc.kind(darc.task_spec(t)) == darc.kind(darc.task_spec(task)))
+
+
+def run_settings(protocol, like, task=None, quick=False, episodes=None):
+    """Every setting a run of a task has, resolved: the protocol's entry for the task it is
+    like (PROTOCOLS[protocol][like]), with --quick's or --episodes' budget, on darc.py's recipe
+    for the task's kind (darc.RECIPES) and the defaults of darc.fit_task_cesn, darc.CESN,
+    darc.train, darc.TaskEnv and ppo_numpy.PPO. Each trained model's k is its task's (ppo_k1: 1),
+    and a schedule the protocol gives as a rule (std_from) is resolved after the budget."""
+    task = darc.task_spec(like if task is None else task)
+    recipe = darc.RECIPES[darc.kind(task)]
+    spec = json.loads(json.dumps(PROTOCOLS[protocol][like]))     # a copy (tuples as lists)
     if quick:
         spec["seeds"] = QUICK["seeds"]
         spec["search"] = spec["search"] and {**spec["search"], **QUICK["search"]}
+    spec["cesn"] = {**defaults(darc.fit_task_cesn, ("seed",)),
+                    **defaults(darc.CESN, ("n_context", "n_feedback", "n_output", "seed")),
+                    **recipe["cesn"], **spec["cesn"]}
     for model in (m for m in TRAINED if m in spec):
-        spec[model] = {"env_kw": {}, "k": None, **spec[model]}    # None: the task's k
+        m, base = spec[model], json.loads(json.dumps(recipe["darc" if model == "darc" else "ppo"]))
         if quick or episodes:
-            spec[model]["episodes"] = episodes or QUICK["episodes"][task]
+            m["episodes"] = episodes or QUICK["episodes"][like]
+        m["k"] = m.get("k", task["k"])
+        m["num_envs"] = m.get("num_envs", defaults(darc.train)["num_envs"])
+        env_kw = m.get("env_kw", base["env_kw"])
+        if model == "darc":   # TaskEnv's action with a CESN, unless given
+            env_kw = {"action": "offset", **env_kw}
+        m["env_kw"] = {**defaults(darc.TaskEnv, ("num_envs", "cesn", "seed", "autoreset",
+                                                 "arms")), **env_kw}
+        ppo_kw = m.get("ppo_kw", base["ppo_kw"])
+        if "std_from" in m:   # the paper's schedule, scaled to this run's decisions
+            decisions = m["episodes"] * task["steps"] // m["k"]
+            ppo_kw = {**ppo_kw, **scaled_std(m.pop("std_from"), decisions)}
+        m["ppo_kw"] = {**defaults(ppo_numpy.PPO, ("obs_dim", "act_dim", "seed")), **ppo_kw}
+        spec[model] = {key: m[key] for key in ("episodes", "k", "num_envs", "env_kw", "ppo_kw")}
     return spec
 
 
-def task_models(protocol, task, models=None):
+def task_models(protocol, like, models=None):
     """The models to run of those a protocol has on a task (PD, the CESN alone, the search if
     it has one, the trained models it sets): `models`, or by default all of them but
     ON_REQUEST. A ValueError names any of `models` the protocol does not have."""
-    spec = PROTOCOLS[protocol][task]
+    spec = PROTOCOLS[protocol][like]
     offered = [m for m in MODELS if m in ("pd", "cesn") or (m in TRAINED and m in spec)
                or (m == "search" and spec["search"])]
     missing = [m for m in models or () if m not in offered]
     if missing:
-        raise ValueError(f"the {protocol!r} protocol has no {', '.join(missing)} on {task!r} "
+        raise ValueError(f"the {protocol!r} protocol has no {', '.join(missing)} on {like!r} "
                          f"(it has {', '.join(offered)})")
     return [m for m in offered if (m not in ON_REQUEST if models is None else m in models)]
 
@@ -327,49 +356,69 @@ def fresh_out(protocol, quick=False):
                         f"{time.strftime('%Y%m%d-%H%M%S')}")
 
 
-def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, models=None,
-             out=None, pool=None, overwrite=False):
+def fresh_log(name, out=None, overwrite=False):
+    """The JSON-lines log of a script that measures, OUT/NAME.jsonl, its folder made: OUT by
+    default a new folder in runs/, like fresh_out's, so that a check leaves the checkout as it
+    was. An existing log (such as the committed one in results/sweeps/) is replaced only with
+    overwrite: otherwise SystemExit, before anything runs."""
+    out = out or os.path.join(ROOT, "runs", f"{name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    path = os.path.join(out, f"{name}.jsonl")
+    if os.path.exists(path) and not overwrite:
+        raise SystemExit(f"{os.path.relpath(path, ROOT)} exists: --overwrite replaces it "
+                         "(a committed log only when refreshing it), or choose another --out")
+    os.makedirs(out, exist_ok=True)
+    return path
+
+
+def run_task(name, protocol="ours", quick=False, seeds=None, episodes=None, models=None,
+             out=None, pool=None, overwrite=False, task=None, like=None):
     """Stage 1 (a CESN per seed) and the protocol's models (or those of `models` it has) on a
     task, in the worker pool (one of 2 workers if None); writes the models, figures, GIF and
     the task's entry of out/summary.json (its results and settings; out None: fresh_out()),
-    returns (that entry, runs). Into results/ only as check_out allows."""
-    out = out or fresh_out(protocol, quick)
-    full = not quick and seeds is None and episodes is None and models is None
+    returns (that entry, runs). Into results/ only as check_out allows. name: a TASKS name, or
+    the name of `task` (a dict), which runs with the settings of the protocol's task `like`
+    (default: the one of its kind)."""
+    out, task = out or fresh_out(protocol, quick), darc.task_spec(name if task is None else task)
+    full = (not quick and seeds is None and episodes is None and models is None
+            and name in darc.TASKS and task == darc.task_spec(name))
     check_out(out, protocol, full, overwrite)
     if pool is None:
         with worker_pool(2) as pool:
-            return run_task(task, protocol, quick, seeds, episodes, models, out, pool, overwrite)
-    spec, t0 = run_settings(protocol, task, quick, episodes), time.perf_counter()
-    seeds, models = seeds or spec["seeds"], task_models(protocol, task, models)
+            return run_task(name, protocol, quick, seeds, episodes, models, out, pool, overwrite,
+                            task, like)
+    like = like or (name if name in PROTOCOLS[protocol] else like_of(task, protocol))
+    spec, t0 = run_settings(protocol, like, task, quick, episodes), time.perf_counter()
+    seeds, models = seeds or spec["seeds"], task_models(protocol, like, models)
     cesn_settings = spec["cesn"]
-    first = pool.starmap(stage1, [(task, s, cesn_settings) for s in range(seeds)])
+    first = pool.starmap(stage1, [(name, task, s, cesn_settings) for s in range(seeds)])
     cesns, sets = [c for c, _, _, _ in first], first[0][1]
-    stage1_scores = {name: [scores[name] for _, _, _, scores in first]
-                     for name in sets if task != "circle"}   # the CESN alone, per seed
-    print(f"[{task}, {protocol}] {seeds} CESN{'s' * (seeds > 1)} fitted in "
+    reaching = darc.kind(task) != "tracking"
+    stage1_scores = {which: [scores[which] for _, _, _, scores in first]
+                     for which in sets if reaching}   # the CESN alone, per seed
+    print(f"[{name}, {protocol}] {seeds} CESN{'s' * (seeds > 1)} fitted in "
           f"{time.perf_counter() - t0:.1f} s" + (
         "; the CESN alone within 1 cm, per seed: " + ", ".join(
-            f"{name} {'/'.join(map(str, hits))} of {len(sets[name])}"
-            for name, hits in stage1_scores.items()) if stage1_scores else ""), flush=True)
+            f"{which} {'/'.join(map(str, hits))} of {len(sets[which])}"
+            for which, hits in stage1_scores.items()) if stage1_scores else ""), flush=True)
     directory = os.path.join(out, "models")
     os.makedirs(directory, exist_ok=True)
     trained = [m for m in models if m in TRAINED]
     # The longest jobs first (by control steps), so that the workers finish together.
     cost = lambda m: spec[m]["episodes"] * (1 if m == "ppo_k1" else 0.5)
-    jobs = [(task, m, s, cesns[s], sets, spec[m], directory)
+    jobs = [(name, task, m, s, cesns[s], sets, spec[m], directory)
             for m in sorted(trained, key=cost, reverse=True) for s in range(seeds)]
-    jobs += [(task, "search", s, cesns[s], sets, spec["search"])
+    jobs += [(name, task, "search", s, cesns[s], sets, spec["search"])
              for s in range(seeds) if "search" in models]
-    jobs += [(task, "pd", 0, None, sets)] * ("pd" in models)
+    jobs += [(name, task, "pd", 0, None, sets)] * ("pd" in models)
     runs = pool.starmap(run_model, jobs, chunksize=1)
     runs += [run for _, _, run, _ in first] * ("cesn" in models)
     for seed, cesn in enumerate(cesns):    # beside the agents run_model saved
-        cesn.save(os.path.join(directory, f"{task}_cesn_seed{seed}.npz"))
+        cesn.save(os.path.join(directory, f"{name}_cesn_seed{seed}.npz"))
     summary = summarize(task, runs)
-    figures.save_figures(task, runs, summary, sets, out)
-    print(f"\n## {task}, protocol {protocol} ({seeds} seed{'s' * (seeds > 1)}; "
+    figures.save_figures(task, runs, summary, sets, out, name=name)
+    print(f"\n## {name}, protocol {protocol} ({seeds} seed{'s' * (seeds > 1)}; "
           f"{time.perf_counter() - t0:.0f} s)"
-          f"\n\n{markdown_table(task, summary)}\n", flush=True)
+          f"\n\n{markdown_table(name, summary)}\n", flush=True)
     # What the runs computed with: each distinct environment of the workers.
     workers = []
     for run in runs:
@@ -378,7 +427,8 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
     environment = {"pinned": all(w["pinned"] for w in workers), "workers": workers}
     summary.update(stage1=stage1_scores, seconds=time.perf_counter() - t0,
                    environment=environment, settings=dict(
-        protocol=protocol, seeds=seeds, cesn=cesns[0].config, feedback=cesn_settings["feedback"],
+        protocol=protocol, task=darc.task_json(task), like=like, seeds=seeds,
+        cesn=cesns[0].config, feedback=cesn_settings["feedback"],
         augment=cesn_settings["augment"], search=spec["search"], models=models,
         **{m: spec[m] for m in trained}))
     path, everything = os.path.join(out, "summary.json"), {}
@@ -386,7 +436,7 @@ def run_task(task, protocol="ours", quick=False, seeds=None, episodes=None, mode
         with open(path) as f:
             everything = json.load(f)
     with open(path, "w") as f:
-        f.write(summary_json({**everything, task: summary}))
+        f.write(summary_json({**everything, name: summary}))
     return summary, runs
 
 
@@ -426,23 +476,21 @@ def against_committed(summary, label, committed):
         theirs = committed.get(task, {})
         for model in (m for m in MODELS if m in entry and m in theirs):
             mine, ref = entry[model], theirs[model]
-            same = (headline(task, mine), held(mine)) == (headline(task, ref), held(ref))
-            rows.append(f"| {task} | {model} | {headline(task, mine)} | {held(mine)} | "
-                        + ("same | same |" if same else f"{headline(task, ref)} | {held(ref)} |"))
+            same = (headline(mine), held(mine)) == (headline(ref), held(ref))
+            rows.append(f"| {task} | {model} | {headline(mine)} | {held(mine)} | "
+                        + ("same | same |" if same else f"{headline(ref)} | {held(ref)} |"))
     return "\n".join(rows)
 
 
-def whole_updates(task, settings):
-    """The episodes a trained model's run ends: PPO.learn runs whole updates of
-    rollout_steps // num_envs decisions per env (at least one), and each env ends the whole
-    episodes that fit in its decisions."""
-    spec, ppo_kw = darc.TASKS[task], settings["ppo_kw"]
-    decisions = spec["steps"] // (settings["k"] or spec["k"])
-    n_env = settings["num_envs"]
-    default = inspect.signature(ppo_numpy.PPO).parameters["rollout_steps"].default
-    per_env = max(1, ppo_kw.get("rollout_steps", default) // n_env)
-    updates = max(1, settings["episodes"] * decisions // (per_env * n_env))
-    return n_env * (updates * per_env // decisions)
+def task_file(path):
+    """(name, task) from a JSON file holding a task dict in darc.task_json's format; its name is
+    the file's stem."""
+    try:
+        with open(path) as f:
+            task = darc.task_spec(json.load(f))
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: not a task file ({e})") from None
+    return os.path.splitext(os.path.basename(path))[0], task
 
 
 def main(argv=None):
@@ -451,6 +499,12 @@ def main(argv=None):
                         help="reach (targets outside the demonstrations, 50 steps), obstacle "
                         "(reaching around an obstacle, 100 steps), circle (tracking a circle, "
                         "300 steps), or all three (default)")
+    parser.add_argument("--task", metavar="FILE.json", dest="task_file", help="a task of "
+                        "one's own: a JSON file of a task dict (darc.task_json's format), run "
+                        "under its file's stem with the settings of the protocol's task it is "
+                        "like")
+    parser.add_argument("--like", choices=tuple(darc.TASKS), help="with --task: the protocol's "
+                        "task whose settings it runs with (default: the one of its kind)")
     parser.add_argument("--protocol", default="ours", choices=tuple(PROTOCOLS),
                         help="paper: the paper's method as written; ours: with the project's "
                         "changes (default)")
@@ -477,40 +531,45 @@ def main(argv=None):
     if models is not None and (not models or not set(models) <= set(MODELS)):
         bad = ", ".join(repr(m) for m in models if m not in MODELS) or repr(args.models)
         parser.error(f"--models takes names from {', '.join(MODELS)}, got {bad}")
-    tasks = list(darc.TASKS) if args.task == "all" else [args.task]
-    if args.show_settings:
-        table = {task: run_settings(args.protocol, task, args.quick, args.episodes)
-                 for task in tasks}
-        print(summary_json(table))
-        print("(every other PPO setting is ppo_numpy.PPO's default, every other CESN setting "
-              "darc.CESN's; k null: the task's, darc.TASKS)", file=sys.stderr)
-        return table
-    for task in tasks:   # before anything runs
+    if args.task_file is not None:    # (name, task, the protocol's task it is like)
+        if args.task != "all":
+            parser.error("give a task's name or --task FILE.json, not both")
         try:
-            task_models(args.protocol, task, models)
+            name, task = task_file(args.task_file)
+        except ValueError as e:
+            parser.error(str(e))
+        tasks = [(name, task, args.like or like_of(task, args.protocol))]
+    elif args.like:
+        parser.error("--like goes with --task FILE.json")
+    else:
+        tasks = [(t, darc.task_spec(t), t) for t in (darc.TASKS if args.task == "all"
+                                                     else [args.task])]
+    if args.show_settings:
+        table = {name: {"task": darc.task_json(task), "like": like, **run_settings(
+            args.protocol, like, task, args.quick, args.episodes)} for name, task, like in tasks}
+        print(summary_json(table))
+        return table
+    for _, _, like in tasks:   # before anything runs
+        try:
+            task_models(args.protocol, like, models)
         except ValueError as e:
             parser.error(f"--models: {e}")
     out = args.out or fresh_out(args.protocol, args.quick)
-    full = not args.quick and args.seeds is None and args.episodes is None and models is None
+    full = (not args.quick and args.seeds is None and args.episodes is None and models is None
+            and args.task_file is None)
     try:
         check_out(out, args.protocol, full, args.overwrite)
     except ValueError as e:
         parser.error(str(e))
-    for task in tasks:    # PPO trains whole updates: say so where --episodes is not one
-        spec = run_settings(args.protocol, task, args.quick, args.episodes)
-        for m in (m for m in task_models(args.protocol, task, models) if m in TRAINED):
-            if whole_updates(task, spec[m]) != spec[m]["episodes"]:
-                print(f"note: {task} {m} trains {whole_updates(task, spec[m])} episodes, not "
-                      f"{spec[m]['episodes']}: PPO trains whole updates", flush=True)
     label, committed = committed_summary(args.protocol)    # before this run writes anything
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
     with worker_pool(args.workers) as pool:
         print("numeric environment of the workers: "
               + json.dumps(pool.apply(numeric_environment)), flush=True)
-        summary = {task: run_task(task, args.protocol, args.quick, args.seeds, args.episodes,
-                                  models, out, pool, args.overwrite)[0]
-                   for task in tasks}
+        summary = {name: run_task(name, args.protocol, args.quick, args.seeds, args.episodes,
+                                  models, out, pool, args.overwrite, task, like)[0]
+                   for name, task, like in tasks}
     print(f"{against_committed(summary, label, committed)}\n\ntotal "
           f"{time.perf_counter() - t0:.0f} s; wrote "
           f"{os.path.relpath(os.path.join(out, 'summary.json'))}, the models and figures")

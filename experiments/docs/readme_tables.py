@@ -1,21 +1,20 @@
 """The README's results tables: per task, the paper's figures beside each protocol's committed
 run (results/summary.json and results/paper/summary.json); then, for the record, the tight
-search bound of results/sweeps/search_bound*.jsonl (experiments/search_bound.py), from the
-searches on each protocol's own CESN and joints.
+search bound of results/sweeps/search_bound*.jsonl (experiments/studies/search_bound.py),
+from the searches on each protocol's own CESN and joints.
 
-    python experiments/readme_tables.py"""
+    python -m experiments.docs.readme_tables"""
 import glob
 import json
 import os
-import sys
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from experiments import search_bound  # noqa: E402  (the project's root, one up)
-from experiments.protocols import PAPER_RESULTS, PROTOCOLS  # noqa: E402
+from experiments.runner import reproduce
+from experiments.studies import search_bound
+from experiments.runner.protocols import PAPER_RESULTS, PROTOCOLS
 
-import darc  # noqa: E402
+import darc
 
-ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..")   # the project
 
 
 # The README's rows: the PD controller only where the paper names it (the circle's ground
@@ -35,12 +34,12 @@ def comparison_table(task, summaries, models=None):
     README's), one column per protocol (summaries maps a protocol's name to its summary.json
     entry for the task). A cell is the test successes, the held-out ones in brackets and, with
     an obstacle, the collision steps; or the circle's tracking error."""
-    obstacle = darc.TASKS[task]["obstacle"] is not None and task != "circle"
+    obstacle = darc.kind(darc.task_spec(task)) == "obstacle"
 
     def cell(s):
         if s is None:
             return "-"
-        if task == "circle":
+        if darc.kind(darc.task_spec(task)) == "tracking":
             if s["tracking_error_sem"] == 0:      # one number: the PD controller
                 return f"{s['tracking_error_mean'] * 1000:.2f} mm"
             mean, sem = s["tracking_error_mean"] * 1000, s["tracking_error_sem"] * 1000
@@ -77,7 +76,7 @@ TIGHT = {"reach": (2, 32, 20), "obstacle": (10, 32, 20)}   # phases, population,
 def tight_bound(rows, protocol, task):
     """The tight search's entry in summary.json's format (success, n, held-out), summed over
     the seeds it ran for, with the protocol's CESN size (None if it has not run)."""
-    cesn = PROTOCOLS[protocol][task]["cesn"]
+    cesn = reproduce.run_settings(protocol, task)["cesn"]     # resolved, defaults included
     own = (protocol, task, cesn["n_reservoir"], cesn["ridge"], search_bound.JOINTS)
     mine = [r for r in map(search_bound.with_defaults, rows)
             if (r["protocol"], r["task"], r["n_reservoir"], r["ridge"], r["joints"]) == own
@@ -92,7 +91,7 @@ def tight_bound(rows, protocol, task):
 
 if __name__ == "__main__":
     print(readme_tables())
-    # For the record, not the README: the tight search (experiments/search_bound.py, more
+    # For the record, not the README: the tight search (experiments/studies/search_bound.py, more
     # phases and a larger population), summed over the seeds it ran for.
     bounds = [json.loads(line) for log in glob.glob(os.path.join(ROOT, "results", "sweeps",
                                                                   "search_bound*.jsonl"))

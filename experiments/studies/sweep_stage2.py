@@ -2,24 +2,24 @@
 with its own CESN, as in `python darc.py`), append its test and held-out results to a
 JSON-lines log as it ends, then print the log's table for the configs asked for.
 
-    python experiments/sweep_stage2.py TASK LOG CONFIG [CONFIG ...] [--seeds N]
+    python -m experiments.studies.sweep_stage2 TASK LOG CONFIG [CONFIG ...] [--seeds N]
 
 A config is one model of a protocol with some of its settings changed (CONFIGS); the run is
 reproduce.run_model's, so a config without changes is the protocol's own model."""
 import argparse
 import json
 import os
-import sys
 import tempfile
+from unittest import mock
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 # First: reproduce sets the numeric pins before NumPy loads (in this process and the workers).
-from experiments import reproduce  # noqa: E402  (the project's root, one folder up)
-from experiments.protocols import PAPER_PPO, scaled_std  # noqa: E402
+from experiments.runner import reproduce
+from experiments.runner.protocols import PAPER_PPO, scaled_std
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-import darc  # noqa: E402
+import darc
+import ppo_numpy
 
 JOINTS = "reacher"   # what a logged row's "joints" says: Reacher-v5's (older rows: "light")
 
@@ -28,12 +28,50 @@ JOINTS = "reacher"   # what a logged row's "joints" says: Reacher-v5's (older ro
 # std from -0.5, the policy's steps stopped once the approximate KL passes 1.5 x 0.01, the
 # critic fitting rewards-to-go with a plain mean squared error (vf_coef 2 turns
 # 0.5 vf_coef (V - R)^2 into it), PyTorch's Adam epsilon and float32; no learning-rate
-# annealing, gradient clipping, or observation or reward normalisation.
+# annealing, gradient clipping, or observation or reward normalisation. A target_kl makes job()
+# train SpinningUpPPO.
 SPINNING_UP = dict(hidden=(64, 64), rollout_steps=2000, epochs=100, minibatch_size=2000,
                    gamma=0.99, gae_lambda=0.97, clip=0.2, vf_coef=2.0, lr_actor=1e-3,
                    lr_critic=1e-4, anneal_lr=False, max_grad_norm=None, adam_eps=1e-8,
                    init_log_std=-0.5, normalize_obs=False, scale_rewards=False,
-                   dtype="float32", target_kl=0.01, returns="rewards_to_go")
+                   dtype="float32", target_kl=0.01)
+
+
+class SpinningUpPPO(ppo_numpy.PPO):
+    """Spinning Up's PPO where it differs from ppo_numpy.PPO's (CleanRL's) reading, which this
+    study alone uses:
+      - the critic fits rewards-to-go (the discounted return, bootstrapped from V where a
+        rollout cuts an episode), not GAE's A + V; the advantages are GAE's;
+      - target_kl: an update's policy steps stop at the first minibatch whose approximate KL,
+        mean(log pi_old - log pi) before its step, passes 1.5 target_kl; the critic takes all
+        its steps (clipped alone, with max_grad_norm).
+    Its model files load as a plain ppo_numpy.PPO (the same actions; trained on, CleanRL's)."""
+
+    def __init__(self, obs_dim, act_dim, target_kl=0.01, **kw):
+        super().__init__(obs_dim, act_dim, **kw)
+        self.target_kl, self.stopped = target_kl, False
+
+    def targets(self, rew, val, next_val, end):
+        adv = ppo_numpy.compute_gae(rew, val, next_val, end, self.gamma, self.gae_lambda)[0]
+        return adv, ppo_numpy.compute_gae(rew, val, next_val, end, self.gamma, 1.0)[1]
+
+    def update(self, *rollout):
+        self.stopped, steps = False, self.actor_opt.t
+        out = super().update(*rollout)
+        return {**out, "policy_steps": self.actor_opt.t - steps}
+
+    def loss_and_grad(self, *minibatch):
+        loss, stats = super().loss_and_grad(*minibatch)
+        self.stopped = self.stopped or stats["sample_kl"] > 1.5 * self.target_kl
+        return loss, stats
+
+    def apply_gradients(self):
+        if not self.stopped:
+            return super().apply_gradients()
+        if self.max_grad_norm is not None:
+            ppo_numpy.clip_grad_norm([self.critic.grad], self.max_grad_norm)
+        self.critic_opt.step([self.critic.grad])
+
 # The paper's numbers completed by CleanRL (the paper protocol's until the two references were
 # measured): its std collapsed to about 0.002 with no KL stop.
 PAPER_CLEANRL = dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size=2000,
@@ -154,10 +192,14 @@ def job(task, name, seed):
         decisions = settings["episodes"] * darc.TASKS[task]["steps"] // darc.TASKS[task]["k"]
         settings["ppo_kw"].update(scaled_std(c["scaled_std"], decisions))
     sets = darc.target_sets(task)
-    with tempfile.TemporaryDirectory() as keep:    # the trained agent, for its saturation
-        run = reproduce.run_model(task, c["model"], seed, cesn, sets, settings, save_dir=keep)
+    # darc.train builds a ppo_numpy.PPO: Spinning Up's settings (a target_kl) build the subclass.
+    learner = SpinningUpPPO if "target_kl" in settings["ppo_kw"] else ppo_numpy.PPO
+    with (tempfile.TemporaryDirectory() as keep,    # the trained agent, for its saturation
+          mock.patch.object(ppo_numpy, "PPO", learner)):
+        run = reproduce.run_model(task, darc.task_spec(task), c["model"], seed, cesn, sets, settings,
+                                  save_dir=keep)
         model = darc.load_model(os.path.join(keep, f"{task}_{c['model']}_seed{seed}.npz"))
-    s = reproduce.summarize(task, [run])[c["model"]]
+    s = reproduce.summarize(darc.task_spec(task), [run])[c["model"]]
     # "episodes": the budget asked for, as the log's rows have it (PPO trains whole updates).
     out = {"task": task, "config": name, "seed": seed, "joints": JOINTS,
            "episodes": settings["episodes"],
@@ -166,7 +208,7 @@ def job(task, name, seed):
            "max_approx_kl": max(run["history"]["approx_kl"]), "curve": run["curve"],
            "std_curve": run["history"]["std"][::max(1, len(run["history"]["std"]) // 10)],
            "saturation": saturation(model, sets["test"])}
-    if task == "circle":   # the mean radial error, and that of the approach and after it
+    if darc.kind(darc.task_spec(task)) == "tracking":   # the mean radial error, and that of the approach and after it
         e = darc.radial_errors(run["test"]["paths"], task)[0]
         return {**out, "test": s["tracking_error_mean"], "heldout": None,
                 "first30": float(e[:30].mean()), "after30": float(e[30:].mean())}
@@ -182,7 +224,7 @@ def saturation(model, goals):
     def policy(obs):
         seen.append(model.act(obs))
         return seen[-1]
-    darc.evaluate(policy, model.task, goals, cesn=model.cesn, k=model.k, env_kw=model.options)
+    darc.evaluate(policy, model.task, goals, cesn=model.cesn, env_kw=model.options)
     return round(float(np.mean(np.abs(np.concatenate(seen)) > 0.95)), 4)
 
 
@@ -217,7 +259,7 @@ def table(task, rows, names):
                 and r.get("joints", "light") == JOINTS]
         if not mine:
             continue
-        if task == "circle":
+        if darc.kind(darc.task_spec(task)) == "tracking":
             mm = lambda key: np.mean([r[key] for r in mine]) * 1000
             score = (f"{mm('test'):.2f} mm | first 30 steps {mm('first30'):.1f} mm, after "
                      f"{mm('after30'):.2f} mm" if "first30" in mine[0] else f"{mm('test'):.2f} mm | -")

@@ -3,19 +3,15 @@ per seed (as `python darc.py` fits them), and run the CESN alone on the task's t
 interpolated, test and held-out targets; append each seed's successes within 1 cm (and
 collision steps) to a JSON-lines log, then print the log's table for the configs asked for.
 
-    python experiments/sweep_stage1.py TASK LOG CONFIG [CONFIG ...] [--seeds N]
+    python -m experiments.studies.sweep_stage1 TASK LOG CONFIG [CONFIG ...] [--seeds N]
 
 A config is a protocol's stage-1 base (BASE) with changes (CONFIGS)."""
-import os
-import sys
-
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 # First: reproduce sets the numeric pins before NumPy loads (in this process and the workers).
-from experiments import reproduce  # noqa: E402, F401  (the project's root, one folder up)
-from experiments.protocols import PROTOCOLS  # noqa: E402
-from experiments.sweep_stage2 import JOINTS, sweep_main  # noqa: E402
+from experiments.runner import reproduce  # noqa: F401
+from experiments.runner.protocols import PROTOCOLS
+from experiments.studies.sweep_stage2 import JOINTS, sweep_main
 
-import darc  # noqa: E402
+import darc
 
 SETS = ("train", "interp", "test", "heldout")
 # The CESN settings a config changes, one set per protocol for both tasks: those the log's rows

@@ -4,7 +4,7 @@ action (clipped to [-1, 1], as ppo_numpy clips its samples), over the test targe
 draws each. Appends one JSON line per protocol, task, seed, plan and sigma to LOG (the training
 return, the share within 1 cm, the collision steps) and prints the table of LOG.
 
-    python experiments/noise_tube.py PROTOCOL TASK LOG [--seeds N] [--draws D]
+    python -m experiments.studies.noise_tube PROTOCOL TASK LOG [--seeds N] [--draws D]
         [--sigmas 0,0.05,...]
 
 The plans: "search" (darc.search_contexts' best held actions per target, at the protocol's
@@ -13,17 +13,14 @@ context the target) and "zero" (a = 0, where a fresh policy's mean starts: for t
 "context" action the base, for ours' offsets the CESN alone again)."""
 import argparse
 import json
-import os
-import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from experiments import reproduce  # noqa: E402  (first: its pins apply in the workers)
-from experiments.protocols import PROTOCOLS  # noqa: E402
+from experiments.runner import reproduce  # first: its pins apply in the workers
+from experiments.runner.protocols import PROTOCOLS
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-import darc  # noqa: E402
+import darc
 
 SIGMAS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 1.0)
 

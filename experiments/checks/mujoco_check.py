@@ -1,36 +1,35 @@
 """Every committed model, both protocols, run on Gymnasium's Reacher-v5 itself (MuJoCo) beside
 reacher2d's pymunk arm: does what was learned on pymunk carry over to the arm it copies?
 
-Needs Gymnasium's MuJoCo environments, which the project itself never imports; in a side venv:
+Needs Gymnasium's MuJoCo environments, which the project itself never imports; in a side venv,
+from the project's folder:
 
     d=/tmp/mujoco-venv; python -m venv $d; $d/bin/pip install "gymnasium[mujoco]" -r requirements.txt
-    $d/bin/python experiments/mujoco_check.py
+    $d/bin/python -m experiments.checks.mujoco_check [--out DIR] [--overwrite]
 
 For each protocol (results/ = "ours", results/paper/ = "paper"), task and model (the PD
 controller, the CESN alone, DARC, PPO on torques, ppo_k1 where committed) on the test goals
 (and the held-out ones for reaching): the score on pymunk (the default arms, which must give
 the committed summary.json's figure) and on MuJoCo (MujocoArms under darc.TaskEnv). Reaching:
 goals ended within 1 cm and collision steps, summed over seeds; circle: the tracking error,
-averaged over seeds. Writes one JSON line per row to results/sweeps/mujoco_check.jsonl and the
-table to /tmp/mujoco_table.md."""
+averaged over seeds. Writes one JSON line per row to OUT/mujoco_check.jsonl (OUT by default a
+new folder in runs/; `--out results/sweeps --overwrite` refreshes the committed log) and prints
+the table."""
+import argparse
 import json
 import os
-import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from experiments import reproduce  # noqa: E402  (first: its pins apply before NumPy loads)
+from experiments.runner import reproduce  # first: its pins apply before NumPy loads
 
-import gymnasium  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+import gymnasium
+import mujoco
+import numpy as np
 
-import darc  # noqa: E402
-import reacher2d as r2d  # noqa: E402
+import darc
+import reacher2d as r2d
 
 PROTOCOLS = {"ours": "results", "paper": os.path.join("results", "paper")}
-LOG = os.path.join(reproduce.ROOT, "results", "sweeps", "mujoco_check.jsonl")
-TABLE = "/tmp/mujoco_table.md"
 
 
 class MujocoArms:
@@ -105,7 +104,7 @@ def score(task, results):
     """The tables' figure over the seeds: successes and collision steps summed, or (circle) the
     tracking error in mm averaged."""
     hits = sum(int(r["collision_steps"].sum()) for r in results)
-    if task == "circle":
+    if darc.kind(darc.task_spec(task)) == "tracking":
         return {"mm": 1000 * float(np.mean([darc.tracking_error(r, task) for r in results])),
                 "collision_steps": hits}
     return {"success": sum(darc.successes(r) for r in results),
@@ -114,7 +113,7 @@ def score(task, results):
 
 def committed(task, entry, goal_set):
     """score()'s figure as summary.json records it."""
-    if task == "circle":
+    if darc.kind(darc.task_spec(task)) == "tracking":
         return {"mm": 1000 * entry["tracking_error_mean"],
                 "collision_steps": entry["collision_steps"]}
     pre = "heldout_" if goal_set == "heldout" else ""
@@ -149,10 +148,17 @@ def rows(protocol, directory):
 
 
 if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", help="folder for mujoco_check.jsonl (default: a new one in "
+                        "runs/); results/sweeps holds the committed log")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the log in --out if there is one")
+    args = parser.parse_args()
+    path = reproduce.fresh_log("mujoco_check", args.out, args.overwrite)
     start = time.perf_counter()
     check_fingertip(np.random.default_rng(0))
     table = ["| task | goals | protocol | model | pymunk | MuJoCo |", "|" + " --- |" * 6]
-    with open(LOG, "w") as log:
+    with open(path, "w") as log:
         for protocol, directory in PROTOCOLS.items():
             for row in rows(protocol, directory):
                 log.write(json.dumps(row) + "\n")
@@ -164,7 +170,5 @@ if __name__ == "__main__":
                          else f"!= committed {cell(row['committed'])}")
                 print(f"{table[-1]}  pymunk {check}; {row['seconds']} s, "
                       f"{time.perf_counter() - start:.0f} s in all", flush=True)
-    with open(TABLE, "w") as f:
-        f.write("\n".join(table) + "\n")
     print("\n" + "\n".join(table) + f"\n\n{time.perf_counter() - start:.0f} s; rows in "
-          f"{os.path.relpath(LOG, reproduce.ROOT)}, the table in {TABLE}")
+          f"{os.path.relpath(path, reproduce.ROOT)}")

@@ -1,21 +1,20 @@
 """reacher2d's Reacher joints against Gymnasium's Reacher-v5 (MuJoCo) itself: from the home
 pose, the same actions in both, the joint angles compared after every control step.
 
-Needs Gymnasium's MuJoCo environments, which the project itself never imports; in a side venv:
+Needs Gymnasium's MuJoCo environments, which the project itself never imports; in a side venv,
+from the project's folder:
 
     d=$(mktemp -d) && python -m venv "$d" && "$d/bin/pip" install "gymnasium[mujoco]" -r requirements.txt
-    "$d/bin/python" experiments/reacher_match.py [TRIALS]
+    "$d/bin/python" -m experiments.checks.reacher_match [TRIALS]
 
 Random torques uniform in +-0.05 and +-0.2, 50 steps, trials whose joint 2 stays 0.1 rad off
 its limit (MuJoCo's limit is soft, pymunk's hard); then a = (0.1, 0) and (1, 0) held 25 steps."""
-import os
 import sys
 
 import gymnasium
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-import reacher2d as r2d  # noqa: E402  (the project's root, one folder up)
+import reacher2d as r2d
 
 
 def mujoco_angles(env, actions):
@@ -32,9 +31,9 @@ def mujoco_angles(env, actions):
 
 
 def pymunk_angles(actions):
-    arm = r2d.Reacher2D()
+    arm = r2d.Reacher2DVec(1)
     arm.reset(options={"q": r2d.HOME_Q})
-    return np.array([arm.step(a)[0][4:8] for a in actions])
+    return np.array([arm.step([a])[0][0, 4:8] for a in actions])
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Break ppo_numpy.py on purpose and see which fast tests catch it: each mutation below must
 fail at least one test of `python test_darc.py` on any x86-64 machine (no golden number needed).
 
-    python experiments/mutation_check.py
+    python -m experiments.checks.mutation_check
 
 Each mutation is one text replacement in a copy of the project (in a temporary folder); the
 fast tests run there, and the failing ones are printed. A mutation that no test catches is
@@ -13,7 +13,7 @@ import subprocess
 import sys
 import tempfile
 
-ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..")   # the project
 MUTATIONS = {   # name: (the text in ppo_numpy.py, what it becomes)
     "V(final obs) replaced by 0 at truncation": (
         "np.where(term[end], 0.0,\n                                                      "

@@ -11,10 +11,10 @@ references' (the loss's constants, advantage normalisation, clipping, Adam); aut
 torch's own optimiser and clip land on the same numbers to float64 rounding or they differ.
 
 Needs PyTorch, which the project itself never imports; in a side venv, from the project's folder
-(torch: the CPU build, 2.13.0+cpu, as experiments/sb3_stage2.py says):
+(torch: the CPU build, 2.13.0+cpu, as experiments/checks/sb3_stage2.py says):
 
     d=/tmp/torch-venv; python -m venv $d; $d/bin/pip install torch==2.13.0 -r requirements.txt
-    nice -n 10 $d/bin/python experiments/ppo_vs_torch.py
+    nice -n 10 $d/bin/python -m experiments.checks.ppo_vs_torch
 
 Measured (a few seconds, one thread): CleanRL's reading (256 transitions, 10 epochs of 4
 minibatches; the 0.5 norm clip binds at all 40 steps, the ratio clip at 6 % of the samples):
@@ -30,7 +30,8 @@ CleanRL, ppo_continuous_action.py:
     V(final obs)); ppo_numpy bootstraps it;
   - one Adam over both networks at one rate (ppo_numpy's two are the same at equal rates);
     target_kl stops the whole update after an epoch whose last minibatch's approx KL passes it
-    (ppo_numpy's target_kl is Spinning Up's);
+    (ppo_numpy has none; Spinning Up's, in experiments/studies/sweep_stage2.py, stops only the
+    policy's steps);
   - observations and rewards are normalised by Gymnasium wrappers inside each env (statistics per
     env, ppo_numpy's one set over all), and NormalizeReward (Gymnasium 1.4) multiplies its running
     return by gamma (1 - terminated) before adding the reward (a terminal step's entry is its
@@ -49,19 +50,16 @@ PPO-PyTorch, PPO.py and train.py:
     zero biases; float32 states and returns; log-probabilities by MultivariateNormal (here the
     same to 1e-16)."""
 import copy
-import os
-import sys
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 # First: reproduce sets the numeric pins before NumPy (and PyTorch) load.
-from experiments import reproduce  # noqa: E402,F401  (the project's root, one folder up)
+from experiments.runner import reproduce  # noqa: F401
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from torch import nn  # noqa: E402
-from torch.distributions import MultivariateNormal, Normal  # noqa: E402
+import numpy as np
+import torch
+from torch import nn
+from torch.distributions import MultivariateNormal, Normal
 
-import ppo_numpy  # noqa: E402
+import ppo_numpy
 
 T, N, OBS, ACT = 32, 8, 5, 3      # a rollout of 256 transitions: 32 steps of 8 envs
 TOLERANCE = 1e-10

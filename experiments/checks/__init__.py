@@ -1,0 +1,1 @@
+"""Checks against a reference: MuJoCo, PyTorch, stable-baselines3, and the tests' mutations."""

@@ -1,0 +1,1 @@
+"""The reproduction: its runner (reproduce.py), settings (protocols.py) and figures."""
