@@ -97,7 +97,7 @@ class CESN:
         self.x = np.zeros((1 if batch is None else batch, self.n_reservoir))
 
     def _drive(self, c, f):
-        """The inputs' part of Eq. 1, W_b + W_c c + W_f f (f None: no feedback), any leading shape."""
+        """The inputs' part of Eq. 1, W_b + W_c c + W_f f (f None: none), any leading shape."""
         drive = self.W_b + ((c - self.c_center) / self.c_half) @ self.W_c.T
         if f is not None:
             drive = drive + ((f - self.f_center) / self.f_half) @ self.W_f.T
@@ -249,8 +249,8 @@ def task_spec(task):
     missing, unknown = [f for f in fields if f not in task], [f for f in task if f not in fields]
     need(not (missing or unknown), f"a task's fields are {', '.join(fields)}: missing "
          f"{', '.join(missing) or 'none'}; unknown {', '.join(map(str, unknown)) or 'none'}")
-    spec = dict(task)
-    tracking = spec["eta_p"] is not None
+    spec, tracking = dict(task), task["eta_p"] is not None    # eta_p decides the kind
+    unused = ("gamma_L", "sector") if tracking else ("eta_p", "center", "radius")
     for name in fields:
         v = spec[name]
         if name in ("steps", "k", "demo_steps"):
@@ -263,8 +263,7 @@ def task_spec(task):
             except (TypeError, ValueError) as e:
                 raise ValueError(f"task field 'obstacle' must be a reacher2d.Obstacle, (centre, "
                                  f"radius[, sensor]) or None, got {v!r} ({e})") from None
-        elif (name in ("gamma_L", "sector")) == tracking and name in (
-                "gamma_L", "sector", "eta_p", "center", "radius"):
+        elif name in unused:
             need(v is None, f"task field {name!r} must be None in a "
                             f"{'tracking' if tracking else 'reaching'} task, got {v!r}")
         else:
@@ -276,7 +275,8 @@ def task_spec(task):
             need(not isinstance(v, (bool, str)) and a.shape == ((2,) if pair else ())
                  and np.all(np.isfinite(a)) and (name != "radius" or a > 0)
                  and (name != "sector" or a[0] < a[1]),
-                 f"task field {name!r} must be {'two finite numbers' if pair else 'a finite number'}"
+                 f"task field {name!r} must be "
+                 f"{'two finite numbers' if pair else 'a finite number'}"
                  f"{' (low < high, degrees)' * (name == 'sector')}"
                  f"{' > 0' * (name == 'radius')}, got {v!r}")
             spec[name] = tuple(a.tolist()) if pair else float(a)
@@ -422,8 +422,8 @@ def target_sets(task):
 
 
 def check_goals(task, goals):
-    """Goals as (n, steps, 2): n static targets (n, 2), or n moving ones (n, steps, 2). A goal
-    out of the arm's reach or inside the obstacle is refused, with its index and (x, y)."""
+    """Goals checked, as an array: n static targets (n, 2), or n moving ones (n, steps, 2). A
+    goal out of the arm's reach or inside the obstacle is refused, with its index and (x, y)."""
     try:
         given = np.asarray(goals, float)
     except (TypeError, ValueError):
@@ -434,16 +434,16 @@ def check_goals(task, goals):
          f"{repr(goals) if given is None else given.shape}")
     need(np.all(np.isfinite(given)), "goals must be finite: they hold NaN or inf")
     points = given.reshape(len(given), -1, 2)
-    r, o = np.linalg.norm(points, axis=-1), task["obstacle"]
-    bad = (r > ARM_REACH) | (r < abs(r2d.L1 - r2d.L2))
-    if o is not None:
-        bad |= np.linalg.norm(points - o.center, axis=-1) < o.radius
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
-        raise ValueError(f"goal {i} at ({points[i, j, 0]:.4g}, {points[i, j, 1]:.4g}) m is "
-                         f"{'inside the obstacle' if r2d.L1 - r2d.L2 <= r[i, j] <= ARM_REACH else 'out of the arm' + chr(39) + 's reach'}"
-                         f" ({abs(r2d.L1 - r2d.L2)} to {ARM_REACH} m from the base)")
-    return given if given.ndim == 3 else np.repeat(given[:, None], task["steps"], axis=1)
+    r, o, inner = np.linalg.norm(points, axis=-1), task["obstacle"], abs(r2d.L1 - r2d.L2)
+    reach = (inner <= r) & (r <= ARM_REACH)
+    inside = (np.zeros_like(reach) if o is None
+              else np.linalg.norm(points - o.center, axis=-1) < o.radius)
+    if not np.all(reach & ~inside):
+        i, j = np.argwhere(~reach | inside)[0]
+        where = ("inside the obstacle" if reach[i, j] else
+                 f"out of the arm's reach ({inner} to {ARM_REACH} m from the base)")
+        raise ValueError(f"goal {i} at ({points[i, j, 0]:.4g}, {points[i, j, 1]:.4g}) m is {where}")
+    return given
 
 
 def fit_task_cesn(task, seed=0, feedback=True, augment="relabel", **settings):
@@ -501,7 +501,8 @@ class TaskEnv:
     def __init__(self, task, goals, num_envs=16, cesn=None, seed=0, action=None, delta=None,
                  time_left=False, focus=0.0, autoreset=True, arms=None):
         self.task = task_spec(task)
-        self.goals = check_goals(self.task, goals)
+        goals = check_goals(self.task, goals)     # a static target held at every step
+        self.goals = goals if goals.ndim == 3 else np.repeat(goals[:, None], self.task["steps"], 1)
         options, self.obs_dim = env_options(cesn, action, delta, time_left, focus)
         self.action, self.delta = options["action"], options["delta"]
         self.time_left, self.focus = options["time_left"], options["focus"]
@@ -550,8 +551,7 @@ class TaskEnv:
         """One CESN step in closed loop (Eq. 1-4): context c and feedback (q, qdot) in, its
         torque outputs (y's last two, clipped to the arm's range) out."""
         f = np.hstack([self.arms.q, self.arms.qdot]) if self.cesn.n_feedback else None
-        y = self.cesn.readout(self.cesn._advance(self.cesn._drive(c, f)))   # checked already
-        return np.clip(y[:, 2:4], -1.0, 1.0)
+        return np.clip(self.cesn.step(c, f)[:, 2:4], -1.0, 1.0)
 
     # -- bookkeeping: the decision's input and outputs, autoreset, focus ------------------
     def _decision(self, action):
@@ -687,12 +687,11 @@ def evaluate_pd(task, goals, arms=None):
     format. arms: TaskEnv's (the simulator)."""
     spec = task_spec(task)
     goals = check_goals(spec, goals)
-    static = np.all(goals == goals[:, :1], axis=(1, 2))
-    targets = goals[:, 0] if static.all() else goals
-    demos = r2d.collect_demonstrations(targets, spec["steps"], spec["obstacle"], arms=arms)
+    demos = r2d.collect_demonstrations(goals, spec["steps"], spec["obstacle"], arms=arms)
     home = r2d.forward_kinematics(np.array(r2d.HOME_Q))
     paths = np.stack([np.vstack([home, d["trajectory"][:, :2]]) for d in demos])
-    return {"final_distance": np.linalg.norm(paths[:, -1] - goals[:, -1], axis=1),
+    last = goals.reshape(len(goals), -1, 2)[:, -1]     # a moving target's last position
+    return {"final_distance": np.linalg.norm(paths[:, -1] - last, axis=1),
             "path_length": np.linalg.norm(np.diff(paths, axis=1), axis=2).sum(1),
             "collision_steps": np.array([d["collisions"].sum() for d in demos]),
             "paths": paths, "q": np.stack([d["q"] for d in demos])}
@@ -744,21 +743,14 @@ def train(task, goals, episodes, cesn=None, seed=0, num_envs=64, env_kw=None, pp
     env = TaskEnv(spec, goals, num_envs=num_envs, cesn=cesn, seed=seed, **env_kw)
     agent = ppo_numpy.PPO(env.obs_dim, r2d.ACT_DIM, seed=seed, **ppo_kw)
     decisions = env.steps // env.k
-    trained = whole_episodes(agent, episodes, decisions, num_envs)
+    per_env, updates = agent.rollout_plan(episodes * decisions, num_envs)
+    trained = num_envs * (updates * per_env // decisions)     # each env's whole episodes
     if trained != episodes:
         print(f"train: {trained} episodes, not {episodes}: PPO trains whole updates of "
               f"{agent.rollout_steps} decisions", flush=True)
     history = agent.learn(env, episodes * decisions, callback=callback, log_every=log_every,
                           seed=seed)
     return Model(agent, spec, cesn, env_kw), history
-
-
-def whole_episodes(agent, episodes, decisions, num_envs):
-    """The episodes PPO.learn ends when asked for `episodes` of `decisions` decisions in
-    num_envs envs: its whole updates (PPO.rollout_plan), each env's whole episodes in them."""
-    per_env = max(1, agent.rollout_steps // num_envs)
-    updates = max(1, episodes * decisions // (per_env * num_envs))
-    return num_envs * (updates * per_env // decisions)
 
 
 # ---------------------------------------------------------------------------------------
@@ -785,11 +777,13 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
     "rollouts" per goal."""
     spec = task_spec(task)
     decisions = spec["steps"] // spec["k"]
-    hold = decisions // phases if hold is None and isinstance(phases, int) and phases else hold
-    need(isinstance(phases, int) and phases >= 1 and isinstance(hold, int)
-         and 1 <= hold <= decisions // phases,
-         f"need phases >= 1 held for hold >= 1 decisions, at most the {decisions} decisions "
-         "in all (phases alone: a divisor of them)")
+    need(isinstance(phases, int) and phases >= 1
+         and (hold is not None or decisions % phases == 0),
+         f"phases must be a positive integer, a divisor of the {decisions} decisions unless "
+         f"hold is given; got {phases!r}")
+    hold = decisions // phases if hold is None else hold
+    need(isinstance(hold, int) and 1 <= hold <= decisions // phases,
+         f"need hold >= 1 decisions per phase, at most the {decisions} decisions in all")
     need(population >= 2 and iterations >= 1 and init_std > 0,
          "need population >= 2, iterations >= 1 and init_std > 0")
     if candidates is not None:
@@ -914,7 +908,8 @@ def cesn_from_arrays(data, source):
         need(str(data["format"]) == CESN_FORMAT, f"format {str(data['format'])!r}")
         cesn = CESN(**json.loads(str(data["config"])))
         for k in CESN_FITTED:
-            shape = (cesn.n_output, cesn.n_reservoir + 1) if k == "W_out" else getattr(cesn, k).shape
+            shape = ((cesn.n_output, cesn.n_reservoir + 1) if k == "W_out"
+                     else getattr(cesn, k).shape)
             need(data[k].shape == shape, f"{k} has shape {data[k].shape}")
             setattr(cesn, k, np.array(data[k], float))
     except (KeyError, ValueError, TypeError) as e:

@@ -430,6 +430,12 @@ class PPO:
         return {**out, "policy_steps": len(stats), "std": float(np.exp(self.log_std).mean())}
 
     # -- training ------------------------------------------------------------------------
+    def rollout_plan(self, total_steps, num_envs):
+        """What learn() runs for total_steps over num_envs envs: (steps per env in a rollout,
+        updates), whole updates of rollout_steps // num_envs each (at least one)."""
+        per_env = max(1, self.rollout_steps // num_envs)
+        return per_env, max(1, total_steps // (per_env * num_envs))
+
     def learn(self, env, total_steps, callback=None, log_every=1, seed=None):
         """Train for total_steps environment steps. env: a Gymnasium-style env, a list of them,
         or a vector env (num_envs, batched reset/step, same-step autoreset with
@@ -439,13 +445,12 @@ class PPO:
         if not hasattr(env, "num_envs"):     # not a vector env: a list of envs, or one
             env = ListVecEnv(env if isinstance(env, (list, tuple)) else [env])
         n_env = env.num_envs
-        T = max(1, self.rollout_steps // n_env)
+        T, n_updates = self.rollout_plan(total_steps, n_env)
         obs = self._check_obs(env.reset(seed=self.seed if seed is None else seed)[0])
         if obs.shape != (n_env, self.obs_dim):
             raise ValueError(f"env.reset returned observations of shape {obs.shape}, "
                              f"expected ({n_env}, {self.obs_dim})")
         ep_return, ep_disc_return = np.zeros(n_env), np.zeros(n_env)
-        n_updates = max(1, total_steps // (T * n_env))
         history, episodes, t_start = [], 0, time.perf_counter()
         buf = {k: np.zeros((T, n_env) + s) for k, s in
                (("obs", (self.obs_dim,)), ("act", (self.act_dim,)), ("eps", (self.act_dim,)),

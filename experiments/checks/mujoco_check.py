@@ -104,10 +104,10 @@ def score(task, results):
     """The tables' figure over the seeds: successes and collision steps summed, or (circle) the
     tracking error in mm averaged."""
     hits = sum(int(r["collision_steps"].sum()) for r in results)
+    values = [darc.score(r, task) for r in results]
     if darc.kind(darc.task_spec(task)) == "tracking":
-        return {"mm": 1000 * float(np.mean([darc.tracking_error(r, task) for r in results])),
-                "collision_steps": hits}
-    return {"success": sum(darc.successes(r) for r in results),
+        return {"mm": 1000 * float(np.mean(values)), "collision_steps": hits}
+    return {"success": sum(values),
             "n": sum(len(r["final_distance"]) for r in results), "collision_steps": hits}
 
 

@@ -102,7 +102,7 @@ md(r'''
 
 The reservoir update (paper Eq. 1–2) and readout (Eq. 3–4), as in `darc.CESN`:
 
-$$x_{net} = W_x x(t-1) + W_c c(t) + W_f f(t) + W_u u(t),\qquad x(t) = (1-\alpha)\,x(t-1) + \alpha \tanh(x_{net})$$
+$$x_{net} = W_x x(t-1) + W_c c(t) + W_f f(t) + W_b,\qquad x(t) = (1-\alpha)\,x(t-1) + \alpha \tanh(x_{net})$$
 $$y(t) = W_{out}[1; x(t)],\qquad W_{out} = Y X^\top (X X^\top + \lambda I)^{-1}$$
 
 `W_x` is random, scaled to spectral radius 0.5 so that the state forgets where it started (the
@@ -346,17 +346,18 @@ for protocol in ("ours", "paper"):
     fig, axes = plt.subplots(1, 3, figsize=(15, 3.6), layout="constrained")
     for ax, task in zip(axes, darc.TASKS):
         summary = {m: s for m, s in summaries[protocol][task].items() if m in reproduce.MODELS}
+        tracking = darc.kind(darc.task_spec(task)) == "tracking"
         for model, s in summary.items():
-            curve = s.get("tracking_error_curve" if darc.kind(darc.task_spec(task)) == "tracking" else "success_curve")
-            scale = 1000 if darc.kind(darc.task_spec(task)) == "tracking" else 1 / s["n"]
+            curve = s.get("tracking_error_curve" if tracking else "success_curve")
+            scale = 1000 if tracking else 1 / s["n"]
             if curve:
                 e, v = np.array(curve).T
                 ax.plot(e, v * scale, "o-", ms=3, color=figures.COLORS[model], label=model)
             else:
-                level = s["tracking_error_mean"] if darc.kind(darc.task_spec(task)) == "tracking" else s["success"]
+                level = s["tracking_error_mean"] if tracking else s["success"]
                 ax.axhline(level * scale, color=figures.COLORS[model], ls="--", lw=1, label=model)
         ax.set_title(f"{protocol}: {task}")
-        ax.set_ylabel("tracking error (mm)" if darc.kind(darc.task_spec(task)) == "tracking" else "share within 1 cm")
+        ax.set_ylabel("tracking error (mm)" if tracking else "share within 1 cm")
         ax.set_xlabel("training episodes")
         ax.legend(fontsize=7)
     plt.show()
@@ -376,8 +377,8 @@ the context it sets.
 code(r'''
 fig, axes = plt.subplots(3, 4, figsize=(11, 8.4), layout="constrained")
 for row, task in zip(axes, darc.TASKS):
-    models, goals = trained["ours"][task], darc.target_sets(task)["test"]
-    if task == "obstacle":     # past the obstacle: over 15 cm out, above 20 degrees
+    models, goals, kind = trained["ours"][task], darc.target_sets(task)["test"], darc.kind(darc.task_spec(task))
+    if kind == "obstacle":     # past the obstacle: over 15 cm out, above 20 degrees
         r, angle = np.linalg.norm(goals, axis=1), np.arctan2(goals[:, 1], goals[:, 0])
         goals = goals[(r > 0.15) & (angle > np.radians(20))]
     goals, net = goals[:3], models["cesn"][0]
@@ -390,12 +391,12 @@ for row, task in zip(axes, darc.TASKS):
         for i, path in enumerate(r["paths"]):
             ax.plot(*path.T, color=f"C{i}", lw=1)
             g = goals[i].reshape(-1, 2)
-            ax.plot(*g.T, "k--" if darc.kind(darc.task_spec(task)) == "tracking" else "kx", lw=0.8, ms=6)
-        score = (f"{darc.tracking_error(r, task) * 1000:.1f} mm" if darc.kind(darc.task_spec(task)) == "tracking"
-                 else f"{darc.successes(r)}/{len(goals)} within 1 cm")
+            ax.plot(*g.T, "k--" if kind == "tracking" else "kx", lw=0.8, ms=6)
+        score = (f"{darc.score(r, task) * 1000:.1f} mm" if kind == "tracking"
+                 else f"{darc.score(r, task)}/{len(goals)} within 1 cm")
         ax.set_title(f"{task}, {name}: {score}", fontsize=9)
         ax.set_xticks([]); ax.set_yticks([])
-        if task == "obstacle" and name == "cesn":
+        if kind == "obstacle" and name == "cesn":
             wander = r
 plt.show()
 # The CESN alone around the obstacle: its elbow angle q2 against the demonstrations' range.

@@ -39,7 +39,7 @@ def comparison_table(task, summaries, models=None):
     def cell(s):
         if s is None:
             return "-"
-        if darc.kind(darc.task_spec(task)) == "tracking":
+        if "tracking_error_mean" in s:
             if s["tracking_error_sem"] == 0:      # one number: the PD controller
                 return f"{s['tracking_error_mean'] * 1000:.2f} mm"
             mean, sem = s["tracking_error_mean"] * 1000, s["tracking_error_sem"] * 1000

@@ -74,7 +74,8 @@ PROTOCOLS = {
             cesn=dict(feedback=False, augment=None, spectral_radius=0.95, leak=0.2, ridge=1e-6),
             darc=dict(episodes=50_000, num_envs=50, env_kw=dict(action="context"),
                       ppo_kw=PAPER_PPO, std_from=PAPER_STD),
-            ppo=dict(episodes=200_000, num_envs=50, env_kw={}, ppo_kw=PAPER_PPO, std_from=PAPER_STD)),
+            ppo=dict(episodes=200_000, num_envs=50, env_kw={}, ppo_kw=PAPER_PPO,
+                     std_from=PAPER_STD)),
         # With feedback a leak of 0.3 reproduces more (314/320 against 285/320 demonstrations;
         # the circle's CESN alone 17.7 against 34.8 mm), at ridge 1 (ours' obstacle recipe has
         # 0.1). The circle reuses the obstacle task's demonstrations, as the paper its CESN.
@@ -83,7 +84,8 @@ PROTOCOLS = {
             cesn=dict(augment="paper", n_reservoir=300, leak=0.3, ridge=1.0),
             darc=dict(episodes=50_000, num_envs=50, env_kw=dict(action="context"),
                       ppo_kw=PAPER_PPO, std_from=PAPER_STD),
-            ppo=dict(episodes=200_000, num_envs=50, env_kw={}, ppo_kw=PAPER_PPO, std_from=PAPER_STD)),
+            ppo=dict(episodes=200_000, num_envs=50, env_kw={}, ppo_kw=PAPER_PPO,
+                     std_from=PAPER_STD)),
         "circle": dict(
             seeds=3, search=None,
             cesn=dict(augment="paper", n_reservoir=300, leak=0.3),

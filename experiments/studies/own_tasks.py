@@ -91,7 +91,8 @@ def main():
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", help="folder for own_tasks.md (default: a new one in runs/)")
     args = parser.parse_args()
-    out = args.out or os.path.join(reproduce.ROOT, "runs", f"own_tasks-{time.strftime('%Y%m%d-%H%M%S')}")
+    out = args.out or os.path.join(reproduce.ROOT, "runs",
+                                   f"own_tasks-{time.strftime('%Y%m%d-%H%M%S')}")
     os.makedirs(out, exist_ok=True)
     jobs = [("moved obstacle", s, args.episodes_obstacle) for s in range(args.seeds)]
     jobs += [("circle", s, args.episodes_circle) for s in range(args.seeds)]

@@ -196,8 +196,8 @@ def job(task, name, seed):
     learner = SpinningUpPPO if "target_kl" in settings["ppo_kw"] else ppo_numpy.PPO
     with (tempfile.TemporaryDirectory() as keep,    # the trained agent, for its saturation
           mock.patch.object(ppo_numpy, "PPO", learner)):
-        run = reproduce.run_model(task, darc.task_spec(task), c["model"], seed, cesn, sets, settings,
-                                  save_dir=keep)
+        run = reproduce.run_model(task, darc.task_spec(task), c["model"], seed, cesn, sets,
+                                  settings, save_dir=keep)
         model = darc.load_model(os.path.join(keep, f"{task}_{c['model']}_seed{seed}.npz"))
     s = reproduce.summarize(darc.task_spec(task), [run])[c["model"]]
     # "episodes": the budget asked for, as the log's rows have it (PPO trains whole updates).
@@ -208,7 +208,7 @@ def job(task, name, seed):
            "max_approx_kl": max(run["history"]["approx_kl"]), "curve": run["curve"],
            "std_curve": run["history"]["std"][::max(1, len(run["history"]["std"]) // 10)],
            "saturation": saturation(model, sets["test"])}
-    if darc.kind(darc.task_spec(task)) == "tracking":   # the mean radial error, and that of the approach and after it
+    if darc.kind(darc.task_spec(task)) == "tracking":   # the mean error, before and after 30 steps
         e = darc.radial_errors(run["test"]["paths"], task)[0]
         return {**out, "test": s["tracking_error_mean"], "heldout": None,
                 "first30": float(e[:30].mean()), "after30": float(e[30:].mean())}
