@@ -727,13 +727,14 @@ def score(result, task):
 
 
 def train(task, goals, episodes, cesn=None, seed=0, num_envs=64, env_kw=None, ppo_kw=None,
-          callback=None, log_every=5):
+          callback=None, log_every=5, learner=ppo_numpy.PPO):
     """Stage 2: PPO on the task for `episodes` episodes (PPO trains whole updates: at least
     one, the rest rounded down, which it says), DARC if cesn is given, else PPO on torques.
     env_kw (TaskEnv's options) and ppo_kw (ppo_numpy.PPO's settings, its defaults CleanRL's)
     default to the recipe of the task's kind (RECIPES); a dict given replaces the recipe's.
-    callback(agent, entry) goes to PPO.learn. Returns the trained Model (its PPO agent is
-    model.agent) and the history (one entry per PPO update)."""
+    callback(agent, entry) goes to PPO.learn; learner: the PPO class (a subclass of one's own).
+    Returns the trained Model (its agent is model.agent) and the history (one entry per
+    PPO update)."""
     need(isinstance(episodes, (int, np.integer)) and episodes >= 1,
          f"episodes must be a positive integer, got {episodes!r}")
     spec = task_spec(task)
@@ -741,16 +742,22 @@ def train(task, goals, episodes, cesn=None, seed=0, num_envs=64, env_kw=None, pp
     env_kw = recipe["env_kw"] if env_kw is None else env_kw
     ppo_kw = recipe["ppo_kw"] if ppo_kw is None else ppo_kw
     env = TaskEnv(spec, goals, num_envs=num_envs, cesn=cesn, seed=seed, **env_kw)
-    agent = ppo_numpy.PPO(env.obs_dim, r2d.ACT_DIM, seed=seed, **ppo_kw)
+    agent = learner(env.obs_dim, r2d.ACT_DIM, seed=seed, **ppo_kw)
     decisions = env.steps // env.k
-    per_env, updates = agent.rollout_plan(episodes * decisions, num_envs)
-    trained = num_envs * (updates * per_env // decisions)     # each env's whole episodes
+    trained = trained_episodes(agent, episodes, decisions, num_envs)
     if trained != episodes:
         print(f"train: {trained} episodes, not {episodes}: PPO trains whole updates of "
               f"{agent.rollout_steps} decisions", flush=True)
     history = agent.learn(env, episodes * decisions, callback=callback, log_every=log_every,
                           seed=seed)
     return Model(agent, spec, cesn, env_kw), history
+
+
+def trained_episodes(agent, episodes, decisions, num_envs):
+    """The episodes agent.learn ends when asked for `episodes` of `decisions` decisions in
+    num_envs envs: the whole updates it runs (PPO.rollout_plan), each env's whole episodes."""
+    per_env, updates = agent.rollout_plan(episodes * decisions, num_envs)
+    return num_envs * (updates * per_env // decisions)
 
 
 # ---------------------------------------------------------------------------------------

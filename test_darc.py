@@ -1631,7 +1631,8 @@ def test_the_command_runs_a_task_end_to_end(tmp_path):
         assert len(entry[model]["success_curve"]) >= 1
     assert entry["environment"]["pinned"] == PINS_APPLY
     assert all(w["pinned"] == PINS_APPLY for w in entry["environment"]["workers"])
-    assert entry["settings"]["darc"]["env_kw"] == PROTOCOLS["ours"]["reach"]["darc"]["env_kw"]
+    assert entry["settings"]["darc"]["env_kw"] == json.loads(json.dumps(
+        reproduce.run_settings("ours", "reach", quick=True)["darc"]["env_kw"]))
     assert len(list(out.glob("*.png"))) == 4 and (out / "reach.gif").exists()
     trained = reproduce.load_trained("reach", str(out))     # every trained model is kept
     assert all(len(trained[m]) == 1 for m in ("cesn", "darc", "ppo"))
@@ -1826,7 +1827,7 @@ def test_every_task_of_both_protocols_runs_quick(tmp_path):
             assert set(entry) >= {"pd", "cesn", "darc", "ppo"} and "ppo_k1" not in entry
             assert ("search" in entry) == (task != "circle")
             assert entry["pd"]["n"] == (1 if task == "circle" else 64)
-            spec = PROTOCOLS[protocol][task]
+            spec = json.loads(json.dumps(reproduce.run_settings(protocol, task, quick=True)))
             assert settings["darc"]["env_kw"] == spec["darc"]["env_kw"]
             assert settings["augment"] == spec["cesn"]["augment"]
             assert settings["ppo"]["episodes"] == QUICK["episodes"][task]   # not the protocol's

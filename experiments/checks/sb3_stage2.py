@@ -24,7 +24,7 @@ before ppo_numpy took torch's Adam and CleanRL's clips (19,968 episodes, one sha
 machine): SB3 116/128 test and 104/128 held-out, 122 s per run; ppo_numpy 115/128 and 110/128
 (the run committed then, seed by seed), 68 s per run; about 7 minutes in all.
 
-ppo_numpy's settings (PROTOCOLS["ours"]["reach"]["darc"] over its CleanRL defaults) in SB3's:
+ppo_numpy's settings (run_settings("ours", "reach")["darc"], resolved) in SB3's:
   rollout_steps 256 over 64 envs    n_steps 4 (per env: 2 whole episodes of 2 decisions)
   epochs 30, minibatch_size 64      n_epochs 30, batch_size 64 (4 shuffled minibatches a pass)
   gamma 1, gae_lambda 1, clip 0.2   the same; no value clipping in either (clip_range_vf None)
@@ -66,7 +66,6 @@ import warnings
 # First: reproduce sets the numeric pins before NumPy (and PyTorch) load, so that ppo_numpy's
 # runs are the committed ones bit for bit.
 from experiments.runner import reproduce
-from experiments.runner.protocols import PROTOCOLS
 
 import gymnasium
 import numpy as np
@@ -77,8 +76,8 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 import darc
 import ppo_numpy
 
-SETTINGS = PROTOCOLS["ours"]["reach"]
-# Every setting of ppo_numpy's run: the protocol's over PPO's defaults (CleanRL's).
+SETTINGS = reproduce.run_settings("ours", "reach")
+# Every setting of ppo_numpy's run, resolved over PPO's defaults (CleanRL's).
 PPO_KW = {**{name: p.default for name, p in inspect.signature(ppo_numpy.PPO).parameters.items()},
           **SETTINGS["darc"]["ppo_kw"]}
 # TaskEnv does not render: SB3's VecEnv warns that it takes its render_mode as None.

@@ -99,12 +99,14 @@ def stage1(name, task, seed, cesn_settings):
     return cesn, sets, run, {which: darc.score(r, task) for which, r in results.items()}
 
 
-def run_model(name, task, model, seed, cesn, sets, settings=None, save_dir=None):
+def run_model(name, task, model, seed, cesn, sets, settings=None, save_dir=None,
+              learner=ppo_numpy.PPO):
     """One model with one seed (and that seed's CESN): the PD controller, the search (settings:
     its strength), or a trained model (settings: its entry of PROTOCOLS), trained and then
     evaluated with its mean action, also CURVE_POINTS times during training. Returns the run:
     its test and held-out episodes, learning curve, PPO history, the episodes it trained (PPO
-    trains whole updates: at least one, the rest rounded down) and environment."""
+    trains whole updates: at least one, the rest rounded down) and environment. learner:
+    darc.train's."""
     t0, curve, held, history, trained = time.perf_counter(), [], None, None, 0
     if model == "pd":
         test = darc.evaluate_pd(task, sets["test"])
@@ -132,7 +134,8 @@ def run_model(name, task, model, seed, cesn, sets, settings=None, save_dir=None)
 
         agent, updates = darc.train(task, sets["test"], episodes, cesn=net, seed=seed,
                                     num_envs=settings["num_envs"], env_kw=env_kw,
-                                    ppo_kw=settings["ppo_kw"], callback=progress, log_every=0)
+                                    ppo_kw=settings["ppo_kw"], callback=progress, log_every=0,
+                                    learner=learner)
         test, trained = run(agent, sets["test"]), updates[-1]["episodes"]   # whole updates
         if not curve or curve[-1][0] != updates[-1]["episodes"]:
             curve.append((updates[-1]["episodes"], darc.score(test, task)))
@@ -561,6 +564,15 @@ def main(argv=None):
         check_out(out, args.protocol, full, args.overwrite)
     except ValueError as e:
         parser.error(str(e))
+    for name, task, like in tasks:    # PPO trains whole updates: say so before anything runs
+        spec = run_settings(args.protocol, like, task, args.quick, args.episodes)
+        for m in (m for m in task_models(args.protocol, like, models) if m in TRAINED):
+            s = spec[m]
+            n = darc.trained_episodes(ppo_numpy.PPO(1, 1, **s["ppo_kw"]), s["episodes"],
+                                      task["steps"] // s["k"], s["num_envs"])
+            if n != s["episodes"]:
+                print(f"note: {name} {m} trains {n} episodes, not {s['episodes']}: PPO trains "
+                      "whole updates", flush=True)
     label, committed = committed_summary(args.protocol)    # before this run writes anything
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()

@@ -53,9 +53,9 @@ def under_noise(task, goals, cesn, env_kw, plan, sigma, draws, seed):
 
 
 def job(protocol, task, seed, draws, sigmas):
-    t0, spec = time.perf_counter(), PROTOCOLS[protocol][task]
+    t0, spec = time.perf_counter(), reproduce.run_settings(protocol, task)
     cesn = darc.fit_task_cesn(task, seed, **spec["cesn"])
-    env_kw = {"action": "offset", **spec["darc"].get("env_kw", {})}
+    env_kw = spec["darc"]["env_kw"]
     env_kw = {k: v for k, v in env_kw.items() if k in ("action", "delta")}   # the action alone
     goals = darc.target_sets(task)["test"]
     rows = []

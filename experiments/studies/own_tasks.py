@@ -29,8 +29,8 @@ import numpy as np  # noqa: E402
 import darc  # noqa: E402
 import reacher2d as r2d  # noqa: E402
 
-MOVED = dict(darc.TASKS["obstacle"], obstacle=((0.10, 0.10), 0.025))
-CIRCLE = dict(darc.TASKS["circle"], center=(-0.05, 0.12), radius=0.04)
+MINE = {"moved obstacle": dict(darc.TASKS["obstacle"], obstacle=((0.10, 0.10), 0.025)),
+        "circle": dict(darc.TASKS["circle"], center=(-0.05, 0.12), radius=0.04)}
 
 
 def own_targets(n, stream, obstacle):
@@ -54,7 +54,7 @@ def own_targets(n, stream, obstacle):
 def one_seed(name, seed, episodes):
     """The CESN alone and DARC, both with darc.py's defaults, on one task and seed."""
     t0 = time.perf_counter()
-    task = MOVED if name == "moved obstacle" else CIRCLE
+    task = MINE[name]
     if darc.kind(darc.task_spec(task)) == "tracking":
         sets = {"test": darc.circle_goals(task)}
     else:
@@ -94,8 +94,8 @@ def main():
     out = args.out or os.path.join(reproduce.ROOT, "runs",
                                    f"own_tasks-{time.strftime('%Y%m%d-%H%M%S')}")
     os.makedirs(out, exist_ok=True)
-    jobs = [("moved obstacle", s, args.episodes_obstacle) for s in range(args.seeds)]
-    jobs += [("circle", s, args.episodes_circle) for s in range(args.seeds)]
+    episodes = {"moved obstacle": args.episodes_obstacle, "circle": args.episodes_circle}
+    jobs = [(name, s, episodes[name]) for name in MINE for s in range(args.seeds)]
     with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
         rows = pool.starmap(one_seed, jobs, chunksize=1)
     text = table(rows)

@@ -26,7 +26,8 @@ def job(protocol, task, seed, part, phases, population, iterations, cesn_kw, act
     t0 = time.perf_counter()
     # The seed's CESN as the protocol's runs fit it (its settings for the task), with cesn_kw's
     # changes.
-    cesn = darc.fit_task_cesn(task, seed, **{**PROTOCOLS[protocol][task]["cesn"], **cesn_kw})
+    cesn = darc.fit_task_cesn(task, seed, **{**reproduce.run_settings(protocol, task)["cesn"],
+                                             **cesn_kw})
     found = darc.search_contexts(task, darc.target_sets(task)[part], cesn, phases=phases,
                                  population=population, iterations=iterations, seed=seed,
                                  env_kw=dict(action=action))

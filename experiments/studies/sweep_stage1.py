@@ -7,8 +7,7 @@ collision steps) to a JSON-lines log, then print the log's table for the configs
 
 A config is a protocol's stage-1 base (BASE) with changes (CONFIGS)."""
 # First: reproduce sets the numeric pins before NumPy loads (in this process and the workers).
-from experiments.runner import reproduce  # noqa: F401
-from experiments.runner.protocols import PROTOCOLS
+from experiments.runner import reproduce
 from experiments.studies.sweep_stage2 import JOINTS, sweep_main
 
 import darc
@@ -64,7 +63,7 @@ def cesn_settings(config, task):
     """darc.fit_task_cesn's settings for a config on a task: the protocol's inputs and
     augmentation for the task (unless the config changes them), its BASE and the config's
     CESN changes."""
-    spec = PROTOCOLS[config["protocol"]][task]["cesn"]
+    spec = reproduce.run_settings(config["protocol"], task)["cesn"]
     return {"feedback": config.get("feedback", spec["feedback"]),
             "augment": config.get("augment", spec["augment"]),
             **BASE[config["protocol"]], **config.get("cesn", {})}

@@ -10,7 +10,6 @@ import argparse
 import json
 import os
 import tempfile
-from unittest import mock
 
 # First: reproduce sets the numeric pins before NumPy loads (in this process and the workers).
 from experiments.runner import reproduce
@@ -29,7 +28,7 @@ JOINTS = "reacher"   # what a logged row's "joints" says: Reacher-v5's (older ro
 # critic fitting rewards-to-go with a plain mean squared error (vf_coef 2 turns
 # 0.5 vf_coef (V - R)^2 into it), PyTorch's Adam epsilon and float32; no learning-rate
 # annealing, gradient clipping, or observation or reward normalisation. A target_kl makes job()
-# train SpinningUpPPO.
+# train SpinningUpPPO (darc.train's learner).
 SPINNING_UP = dict(hidden=(64, 64), rollout_steps=2000, epochs=100, minibatch_size=2000,
                    gamma=0.99, gae_lambda=0.97, clip=0.2, vf_coef=2.0, lr_actor=1e-3,
                    lr_critic=1e-4, anneal_lr=False, max_grad_norm=None, adam_eps=1e-8,
@@ -192,12 +191,10 @@ def job(task, name, seed):
         decisions = settings["episodes"] * darc.TASKS[task]["steps"] // darc.TASKS[task]["k"]
         settings["ppo_kw"].update(scaled_std(c["scaled_std"], decisions))
     sets = darc.target_sets(task)
-    # darc.train builds a ppo_numpy.PPO: Spinning Up's settings (a target_kl) build the subclass.
     learner = SpinningUpPPO if "target_kl" in settings["ppo_kw"] else ppo_numpy.PPO
-    with (tempfile.TemporaryDirectory() as keep,    # the trained agent, for its saturation
-          mock.patch.object(ppo_numpy, "PPO", learner)):
+    with tempfile.TemporaryDirectory() as keep:    # the trained agent, for its saturation
         run = reproduce.run_model(task, darc.task_spec(task), c["model"], seed, cesn, sets,
-                                  settings, save_dir=keep)
+                                  settings, save_dir=keep, learner=learner)
         model = darc.load_model(os.path.join(keep, f"{task}_{c['model']}_seed{seed}.npz"))
     s = reproduce.summarize(darc.task_spec(task), [run])[c["model"]]
     # "episodes": the budget asked for, as the log's rows have it (PPO trains whole updates).
