@@ -6,7 +6,7 @@ Single file, imports only numpy, so it can be copied alone into another project.
     history = agent.learn(env, total_steps=100_000)   # Gymnasium-style env, list or vector env
     action = agent.act(obs)                           # mean action, clipped to [-1, 1]
     # or one gradient step by hand, on a minibatch of a rollout (obs normalised):
-    loss, stats = agent.loss_and_grad(obs, act, old_logp, adv, ret)
+    loss, stats = agent.loss_and_grad(obs, act, old_logp, adv, ret, old_val)
     grads = agent.gradients()                         # {"actor", "log_std", "critic"}
     agent.apply_gradients()                           # clip the norm, then Adam
 
@@ -15,17 +15,19 @@ The algorithm is Schulman et al. (2017), in two readings chosen by flags of PPO:
       GAE, per-minibatch advantage normalisation, the gradient's norm clipped over both
       networks together, running observation normalisation, rewards scaled by the std of a
       running discounted return and clipped at +-10, linear learning-rate annealing and
-      torch.optim.Adam's update. Where it differs: two Adams, so that the actor and the critic
-      can have their own rates (CleanRL has one: with lr_actor = lr_critic they are the same),
-      no clip of the value loss (CleanRL's clip_vloss), and V(final obs) bootstraps a truncated
-      episode (CleanRL takes a truncation for a termination).
+      torch.optim.Adam's update, the value loss clipped (clip_vloss). Where it differs: two
+      Adams, so that the actor and the critic can have their own rates (CleanRL has one: with
+      lr_actor = lr_critic they are the same), V(final obs) bootstraps a truncated episode
+      (CleanRL takes a truncation for a termination), and one set of running statistics over
+      all envs (CleanRL's wrappers keep one per env).
   PPO-PyTorch's (nikhilbarhate99): returns="normalized_mc" (standardised Monte Carlo returns,
-      A = return - V from the critic at each step), fixed_std with its schedule std_decay
-      instead of a learned std, and tanh_mean (a tanh on the policy's mean). Where it differs:
+      A = return - V of the rollout, once per update), clip_vloss=False, fixed_std with its
+      schedule std_decay instead of a learned std, and tanh_mean (a tanh on the policy's
+      mean). Where it differs:
       orthogonal initial weights (PPO-PyTorch: torch's default), the std lowered only between
       rollouts (PPO-PyTorch's schedule can land inside one), an env's observations and
       returns kept in float64.
-experiments/checks/ppo_vs_torch.py checks one full update of each reading against PyTorch.
+experiments/checks/ppo_vs_torch.py checks each reading against its reference's own code.
 Spinning Up's reading (rewards-to-go, a KL stop) is a subclass beside the one study that uses
 it, experiments/studies/sweep_stage2.py. PPO's docstring gives every setting.
 """
@@ -232,6 +234,8 @@ class PPO:
       clip            PPO ratio clip epsilon                                [0.1, 0.3]
       ent_coef        entropy bonus coefficient                             [0, 0.01]
       vf_coef         value loss coefficient                                [0.5, 1]
+      clip_vloss      clip the value loss as CleanRL does: V moves at most `clip` from the
+                      rollout's value, the loss the larger of the clipped and the unclipped
       lr_actor        Adam learning rate of the actor (and log std)         [1e-5, 1e-3]
       lr_critic       Adam learning rate of the critic                      [1e-5, 1e-3]
       anneal_lr       decay both learning rates linearly to zero
@@ -248,8 +252,8 @@ class PPO:
       returns         the critic's target and the advantage:
                       "gae": A by GAE, target A + V (CleanRL);
                       "normalized_mc": target the discounted return within the rollout (no
-                      bootstrap), standardised over it, and A = target - V with the critic
-                      of each step (not the rollout's), not normalised (PPO-PyTorch)
+                      bootstrap), standardised over it, and A = target - V of the rollout,
+                      once per update, not normalised (PPO-PyTorch since its commit 25dedb9)
     PPO-PyTorch's reading (with returns="normalized_mc"):
       fixed_std       a fixed policy std instead of a learned log std (None: learned)
       std_decay       (step, every, floor): the fixed std falls by step every `every`
@@ -263,9 +267,10 @@ class PPO:
 
     def __init__(self, obs_dim, act_dim, hidden=(64, 64), seed=0, rollout_steps=2048, epochs=10,
                  minibatch_size=64, gamma=0.99, gae_lambda=0.95, clip=0.2, ent_coef=0.0,
-                 vf_coef=0.5, lr_actor=3e-4, lr_critic=3e-4, anneal_lr=True, max_grad_norm=0.5,
-                 adam_eps=1e-5, init_log_std=0.0, normalize_obs=True, scale_rewards=True,
-                 dtype="float64", returns="gae", fixed_std=None, std_decay=None, tanh_mean=False):
+                 vf_coef=0.5, clip_vloss=True, lr_actor=3e-4, lr_critic=3e-4, anneal_lr=True,
+                 max_grad_norm=0.5, adam_eps=1e-5, init_log_std=0.0, normalize_obs=True,
+                 scale_rewards=True, dtype="float64", returns="gae", fixed_std=None,
+                 std_decay=None, tanh_mean=False):
         self.config = {k: v for k, v in locals().items() if k != "self"}   # what save() keeps
         self.config.update(hidden=tuple(hidden), dtype=str(np.dtype(dtype)),   # JSON's kinds
                            std_decay=None if std_decay is None else tuple(std_decay))
@@ -340,18 +345,17 @@ class PPO:
         return self.critic.forward(self.normalize(self._check_obs(np.atleast_2d(obs))))[0][:, 0]
 
     # -- the loss and its gradient -------------------------------------------------------
-    def loss_and_grad(self, obs, act, old_logp, adv, ret):
+    def loss_and_grad(self, obs, act, old_logp, adv, ret, old_val):
         """PPO loss on one minibatch (obs already normalised); writes gradients into the
         networks' grad buffers and self.log_std_grad. Returns the loss and diagnostics.
 
-        L = -mean(min(rho A, clip(rho, 1-eps, 1+eps) A)) + vf_coef mean((V - R)^2) / 2
-            - ent_coef H,   rho = exp(log pi(a|s) - log pi_old(a|s))."""
+        L = -mean(min(rho A, clip(rho, 1-eps, 1+eps) A)) + vf_coef L_V - ent_coef H,
+        rho = exp(log pi(a|s) - log pi_old(a|s)), L_V = mean((V - R)^2) / 2, or with clip_vloss
+        mean(max((V - R)^2, (V_old + clip(V - V_old, -eps, eps) - R)^2)) / 2, V_old the
+        rollout's values (old_val)."""
         n = len(obs)
         mean, a_cache = self.mean(obs)
         v, c_cache = self.critic.forward(obs)
-        if self.returns == "normalized_mc":
-            # PPO-PyTorch's A = R - V with the critic as it is now (detached), at every epoch
-            adv = ret - v[:, 0]
         std = np.exp(self.log_std)
         z = (act - mean) / std
         logp = -0.5 * np.sum(z ** 2, axis=1) - np.sum(self.log_std) - 0.5 * self.act_dim * LOG_2PI
@@ -360,7 +364,18 @@ class PPO:
         clipped = np.clip(ratio, 1 - self.clip, 1 + self.clip)
         pg_loss = -np.mean(np.minimum(ratio * adv, clipped * adv))
         v_err = v[:, 0] - ret
-        v_loss = 0.5 * np.mean(v_err ** 2)
+        if self.clip_vloss:
+            # CleanRL's clip: V may move at most clip from the rollout's value, the loss the
+            # larger of the two; the gradient follows the larger one (the clipped one only
+            # inside the clip range, where clip() passes it).
+            moved = np.clip(v[:, 0] - old_val, -self.clip, self.clip)
+            clipped_err = old_val + moved - ret
+            larger = v_err ** 2 >= clipped_err ** 2
+            v_loss = 0.5 * np.mean(np.maximum(v_err ** 2, clipped_err ** 2))
+            inside = np.abs(v[:, 0] - old_val) <= self.clip
+            v_err = np.where(larger, v_err, clipped_err * inside)
+        else:
+            v_loss = 0.5 * np.mean(v_err ** 2)
         entropy = np.sum(self.log_std) + 0.5 * self.act_dim * (1 + LOG_2PI)
         loss = pg_loss + self.vf_coef * v_loss - self.ent_coef * entropy
 
@@ -400,10 +415,12 @@ class PPO:
         self.actor_opt.step(actor_grads)
         self.critic_opt.step([self.critic.grad])
 
-    def update(self, obs, act, logp, adv, ret):
-        """epochs passes of minibatch gradient steps over one rollout (flattened arrays), each
-        pass in a new random order; a full batch (minibatch_size >= the rollout) keeps the
-        rollout's order, as PPO-PyTorch does. Returns the steps' mean diagnostics."""
+    def update(self, obs, act, logp, adv, ret, val):
+        """epochs passes of minibatch gradient steps over one rollout (flattened arrays: the
+        observations as the networks saw them, actions, their log-probabilities, advantages,
+        the critic's targets and its values at the rollout), each pass in a new random order;
+        a full batch (minibatch_size >= the rollout) keeps the rollout's order, as PPO-PyTorch
+        does. Returns the steps' mean diagnostics."""
         n, stats = len(obs), []
         obs = np.asarray(obs, self.actor.dtype)     # once, not at every forward pass
         for _ in range(self.epochs):
@@ -416,7 +433,8 @@ class PPO:
                 a = adv[idx]
                 if self.returns != "normalized_mc":    # PPO-PyTorch standardises the returns
                     a = (a - a.mean()) / (a.std(ddof=1) + 1e-8)   # torch's std: unbiased
-                loss, s = self.loss_and_grad(obs[idx], act[idx], logp[idx], a, ret[idx])
+                loss, s = self.loss_and_grad(obs[idx], act[idx], logp[idx], a, ret[idx],
+                                             val[idx])
                 if not np.isfinite(loss):
                     raise FloatingPointError(f"PPO loss became {loss} after {self.total_steps} "
                                              "steps; training stopped")
@@ -441,7 +459,10 @@ class PPO:
         or a vector env (num_envs, batched reset/step, same-step autoreset with
         info["final_obs"]). Prints a progress line every log_every updates (0: never).
         callback(agent, entry) is called after every update; returning False stops training.
-        Returns the history: one dict per update."""
+        Returns the history: one dict per update. A second call, or one on an agent that
+        PPO.load read, goes on from where training stopped (its statistics, optimiser and
+        sampler), the env reset; with anneal_lr, the rates' schedule starts again over the
+        new call's steps, as stable-baselines3's learn(reset_num_timesteps=True) does."""
         if not hasattr(env, "num_envs"):     # not a vector env: a list of envs, or one
             env = ListVecEnv(env if isinstance(env, (list, tuple)) else [env])
         n_env = env.num_envs
@@ -507,7 +528,7 @@ class PPO:
             adv, ret = self.targets(buf["rew"], val, next_val, buf["end"])
             flat = lambda a: a.reshape(T * n_env, *a.shape[2:])
             stats = self.update(flat(buf["obs"]), flat(buf["act"]), flat(logp),
-                                flat(adv), flat(ret))
+                                flat(adv), flat(ret), flat(val))
             v, r = val.ravel(), ret.ravel()
             entry = {"steps": self.total_steps, "episodes": episodes, "unbootstrapped_cuts": cut,
                      "mean_return": float(np.mean(finished)) if finished else float("nan"),
@@ -540,41 +561,73 @@ class PPO:
         return ret - val, ret
 
     # -- saving --------------------------------------------------------------------------
-    FORMAT = "ppo_numpy/1"
+    FORMAT = "ppo_numpy/2"
 
     def arrays(self):
-        """What save() writes: the format, the configuration and every learned number."""
-        return {"format": np.array(self.FORMAT), "config": np.array(json.dumps(self.config)),
-                "actor": self.actor.params, "critic": self.critic.params,
-                "log_std": self.log_std, "obs_mean": self.obs_rms.mean,
-                "obs_var": self.obs_rms.var, "obs_count": np.array(self.obs_rms.count),
-                "ret_var": np.array(self.ret_rms.var)}
+        """What save() writes: the format, the configuration, every learned number and what
+        training needs to go on where it stopped (the running statistics with their counts,
+        Adam's moments and step counts, the sampler's state, the steps trained)."""
+        out = {"format": np.array(self.FORMAT), "config": np.array(json.dumps(self.config)),
+               "actor": self.actor.params, "critic": self.critic.params, "log_std": self.log_std,
+               "rng": np.array(json.dumps(self.rng.bit_generator.state)),
+               "total_steps": np.array(self.total_steps)}
+        for name, rms in (("obs", self.obs_rms), ("ret", self.ret_rms)):
+            out.update({f"{name}_mean": rms.mean, f"{name}_var": rms.var,
+                        f"{name}_count": np.array(rms.count)})
+        for name, opt in (("actor_opt", self.actor_opt), ("critic_opt", self.critic_opt)):
+            out[f"{name}_t"] = np.array(opt.t)
+            for i, (m, v) in enumerate(zip(opt.m, opt.v)):
+                out[f"{name}_m{i}"], out[f"{name}_v{i}"] = m, v
+        return out
 
     def save(self, path):
         np.savez(path, **self.arrays())
 
     @classmethod
     def from_arrays(cls, data, source="the arrays"):
-        """The agent that arrays() described; a ValueError if they are not such."""
+        """The agent that arrays() described, ready to act or to learn on; a ValueError if
+        they are not such."""
         try:
-            if str(data["format"]) != cls.FORMAT:
+            if str(data["format"]) not in (cls.FORMAT, cls.ACT_ONLY):
                 raise KeyError(f"format {str(data['format'])!r}, not {cls.FORMAT!r}")
-            config = json.loads(str(data["config"]))
-            # Files from before Spinning Up's reading left PPO say target_kl None: it did nothing.
-            if "target_kl" in config and config["target_kl"] is None:
-                del config["target_kl"]
-            agent = cls(**config)
-            for name, dst in (("actor", agent.actor.params), ("critic", agent.critic.params),
-                              ("log_std", agent.log_std), ("obs_mean", agent.obs_rms.mean),
-                              ("obs_var", agent.obs_rms.var)):
-                if data[name].shape != dst.shape:
-                    raise ValueError(f"{name} has shape {data[name].shape}, expected {dst.shape}")
-                dst[:] = data[name]
-            agent.obs_rms.count = float(data["obs_count"])
-            agent.ret_rms.var = float(data["ret_var"])
+            config, act_only = json.loads(str(data["config"])), str(data["format"]) == cls.ACT_ONLY
+            # ACT_ONLY's files come from before the value clip: they trained without one.
+            agent = cls(**({"clip_vloss": False} if act_only else {}), **config)
+            targets = {"actor": agent.actor.params, "critic": agent.critic.params,
+                       "log_std": agent.log_std}
+            if act_only:
+                return agent._read_act_only(data, targets)
+            for name, rms in (("obs", agent.obs_rms), ("ret", agent.ret_rms)):
+                rms.mean, rms.var = np.zeros_like(rms.mean), np.zeros_like(rms.var)
+                targets.update({f"{name}_mean": rms.mean, f"{name}_var": rms.var})
+                rms.count = float(data[f"{name}_count"])
+            for name, opt in (("actor_opt", agent.actor_opt), ("critic_opt", agent.critic_opt)):
+                opt.t = int(data[f"{name}_t"])
+                targets.update({f"{name}_{mv}{i}": a for i in range(len(opt.m))
+                                for mv, a in (("m", opt.m[i]), ("v", opt.v[i]))})
+            for name, dst in targets.items():
+                if np.shape(data[name]) != dst.shape:
+                    raise ValueError(f"{name} has shape {np.shape(data[name])}, expected "
+                                     f"{dst.shape}")
+                dst[...] = data[name]
+            agent.rng.bit_generator.state = json.loads(str(data["rng"]))
+            agent.total_steps = int(data["total_steps"])
         except (KeyError, ValueError, TypeError) as e:
             raise ValueError(f"{source} is not an agent written by PPO.save ({e})") from None
         return agent
+
+    # The format before the training state was saved: the file acts as trained, and learn()
+    # on it starts the optimiser and the return statistics afresh.
+    ACT_ONLY = "ppo_numpy/1"
+
+    def _read_act_only(self, data, targets):
+        for name, dst in {**targets, "obs_mean": self.obs_rms.mean,
+                          "obs_var": self.obs_rms.var}.items():
+            if data[name].shape != dst.shape:
+                raise ValueError(f"{name} has shape {data[name].shape}, expected {dst.shape}")
+            dst[:] = data[name]
+        self.obs_rms.count, self.ret_rms.var = float(data["obs_count"]), float(data["ret_var"])
+        return self
 
     @classmethod
     def load(cls, path):

@@ -458,10 +458,11 @@ def test_mlp_backward_matches_finite_differences():
     assert rel_error(net.grad, numerical_grad(loss, net.params)) < 1e-6
 
 
-@pytest.mark.parametrize("tanh_mean", [False, True])
-def test_ppo_loss_gradient_matches_finite_differences(tanh_mean):
+@pytest.mark.parametrize("tanh_mean, clip_vloss", [(False, True), (True, False)])
+def test_ppo_loss_gradient_matches_finite_differences(tanh_mean, clip_vloss):
     rng = np.random.default_rng(1)
-    agent = ppo.PPO(6, 2, hidden=(8, 8), seed=1, ent_coef=0.01, vf_coef=0.7, tanh_mean=tanh_mean)
+    agent = ppo.PPO(6, 2, hidden=(8, 8), seed=1, ent_coef=0.01, vf_coef=0.7, tanh_mean=tanh_mean,
+                    clip_vloss=clip_vloss)
     for p in (agent.actor.params, agent.critic.params):
         p += 0.3 * rng.standard_normal(p.shape)
     agent.log_std[:] = [-0.3, 0.2]
@@ -472,9 +473,13 @@ def test_ppo_loss_gradient_matches_finite_differences(tanh_mean):
     logp = -0.5 * np.sum(z ** 2, 1) - agent.log_std.sum() - ppo.LOG_2PI
     old_logp = logp + rng.uniform(-0.5, 0.5, 32)      # ratios in [0.6, 1.65]: some clipped
     adv, ret = rng.standard_normal(32), rng.standard_normal(32)
-    loss = lambda: agent.loss_and_grad(obs, act, old_logp, adv, ret)[0]
-    _, stats = agent.loss_and_grad(obs, act, old_logp, adv, ret)
+    v = agent.critic.forward(obs)[0][:, 0]
+    old_val = v + rng.uniform(-0.5, 0.5, 32)          # the value clip (0.2) binds for some
+    loss = lambda: agent.loss_and_grad(obs, act, old_logp, adv, ret, old_val)[0]
+    _, stats = agent.loss_and_grad(obs, act, old_logp, adv, ret, old_val)
     assert 0.1 < stats["clip_frac"] < 0.9
+    unclipped = 0.5 * np.mean((v - ret) ** 2)
+    assert (stats["v_loss"] > unclipped) == clip_vloss and stats["v_loss"] >= unclipped
     grads = [g.copy() for g in (agent.actor.grad, agent.critic.grad, agent.log_std_grad)]
     for param, grad in zip((agent.actor.params, agent.critic.params, agent.log_std), grads):
         assert rel_error(grad, numerical_grad(loss, param)) < 1e-6
@@ -486,8 +491,8 @@ def test_float32_networks_give_the_float64_gradient_and_save_their_type(tmp_path
     assert fast.actor.params.dtype == np.float32 and exact.actor.params.dtype == np.float64
     obs, act = rng.standard_normal((32, 6)), rng.standard_normal((32, 2))
     logp, adv, ret = -rng.random(32), rng.standard_normal(32), rng.standard_normal(32)
-    loss64, _ = exact.loss_and_grad(obs, act, logp, adv, ret)
-    loss32, _ = fast.loss_and_grad(obs, act, logp, adv, ret)
+    loss64, _ = exact.loss_and_grad(obs, act, logp, adv, ret, ret + 0.1)
+    loss32, _ = fast.loss_and_grad(obs, act, logp, adv, ret, ret + 0.1)
     assert abs(loss64 - loss32) < 1e-5
     for a, b in ((exact.actor.grad, fast.actor.grad), (exact.critic.grad, fast.critic.grad)):
         assert rel_error(a, b.astype(float)) < 1e-5
@@ -499,14 +504,15 @@ def test_float32_networks_give_the_float64_gradient_and_save_their_type(tmp_path
 
 def _rollout(agent, n=256, seed=0):
     """A fake rollout for agent.update: observations, actions sampled from the agent's policy,
-    their log-probabilities, advantages and returns."""
+    their log-probabilities, advantages, returns and values."""
     rng = np.random.default_rng(seed)
     obs = rng.standard_normal((n, agent.obs_dim))
     eps = rng.standard_normal((n, agent.act_dim))
     act = agent.mean(obs)[0] + np.exp(agent.log_std) * eps
     logp = (-0.5 * np.sum(eps ** 2, 1) - agent.log_std.sum()
             - 0.5 * agent.act_dim * ppo.LOG_2PI)
-    return obs, act, logp, rng.standard_normal(n), rng.standard_normal(n)
+    return (obs, act, logp, rng.standard_normal(n), rng.standard_normal(n),
+            rng.standard_normal(n))
 
 
 def test_kl_stop_ends_the_policy_steps_of_an_update_that_moves_too_far():
@@ -525,7 +531,7 @@ def test_kl_stop_ends_the_policy_steps_of_an_update_that_moves_too_far():
     data, kls = _rollout(agent), []
     for _ in range(out_stopped["policy_steps"] + 1):
         a = (data[3] - data[3].mean()) / (data[3].std() + 1e-8)
-        kls.append(agent.loss_and_grad(data[0], data[1], data[2], a, data[4])[1]["sample_kl"])
+        kls.append(agent.loss_and_grad(*data[:3], a, *data[4:])[1]["sample_kl"])
         agent.actor_opt.step([agent.actor.grad, agent.log_std_grad])
         agent.critic_opt.step([agent.critic.grad])
     assert max(kls[:-1]) <= 0.015 < kls[-1]
@@ -533,14 +539,14 @@ def test_kl_stop_ends_the_policy_steps_of_an_update_that_moves_too_far():
 
 def test_approx_kl_stays_finite_when_the_ratio_underflows_in_float32():
     agent = ppo.PPO(4, 2, hidden=(8, 8), dtype="float32")
-    obs, act, logp, adv, ret = _rollout(agent, n=64)
+    obs, act, logp, adv, ret, val = _rollout(agent, n=64)
     far = (logp + 200.0).astype(np.float32)     # exp(logp - far) = exp(-200) is 0 in float32
-    _, stats = agent.loss_and_grad(obs, act, far, adv, ret)
+    _, stats = agent.loss_and_grad(obs, act, far, adv, ret, val)
     # The log's (rho - 1) - log rho = e^-200 - 1 + 200; Spinning Up's -log rho = 200.
     assert np.isclose(stats["approx_kl"], 199.0, rtol=1e-4)
     assert np.isclose(stats["sample_kl"], 200.0, rtol=1e-4)
     near = logp + np.random.default_rng(0).normal(0, 0.3, len(logp))    # ratios both sides of 1
-    _, stats = agent.loss_and_grad(obs, act, near.astype(np.float32), adv, ret)
+    _, stats = agent.loss_and_grad(obs, act, near.astype(np.float32), adv, ret, val)
     log_rho = (logp - near.astype(np.float32)).astype(np.float64)
     assert stats["approx_kl"] > 0 and np.isclose(stats["approx_kl"],
                                                  np.mean(np.exp(log_rho) - 1 - log_rho), rtol=1e-4)
@@ -580,7 +586,7 @@ def test_a_full_batch_update_is_the_same_in_any_order_and_draws_nothing():
     for idx in (slice(None), order):
         agent = ppo.PPO(4, 2, rollout_steps=64, epochs=5, minibatch_size=64, seed=0)
         state = agent.rng.bit_generator.state
-        agent.update(obs[idx], act[idx], logp[idx], adv[idx], ret[idx])
+        agent.update(obs[idx], act[idx], logp[idx], adv[idx], ret[idx], ret[idx] + 0.3)
         assert agent.rng.bit_generator.state == state     # no shuffle of a full batch
         params.append(np.concatenate([agent.actor.params, agent.critic.params]))
     assert np.allclose(*params, rtol=1e-9, atol=1e-12)
@@ -595,13 +601,13 @@ def test_one_step_by_hand_is_updates_step_and_gradients_are_copies():
     by_hand, updated = (ppo.PPO(4, 2, epochs=1, minibatch_size=64, max_grad_norm=0.1, seed=0)
                         for _ in range(2))
     a = (adv - adv.mean()) / (adv.std(ddof=1) + 1e-8)      # update's advantage normalisation
-    by_hand.loss_and_grad(obs, act, logp, a, ret)
+    by_hand.loss_and_grad(obs, act, logp, a, ret, ret + 0.3)
     g = by_hand.gradients()
     norm = np.sqrt(sum(np.sum(v ** 2) for v in g.values()))
     assert norm > 0.1                                       # so the clip binds
     g["actor"][:] = 0                                       # a copy: the step does not see it
     by_hand.apply_gradients()
-    updated.update(obs, act, logp, adv, ret)
+    updated.update(obs, act, logp, adv, ret, ret + 0.3)
     for name in ("actor", "critic"):
         assert np.array_equal(getattr(by_hand, name).params, getattr(updated, name).params)
     assert np.array_equal(by_hand.log_std, updated.log_std)
@@ -765,10 +771,10 @@ def _spy_update(agent):
     seen = []
     real = agent.update
 
-    def spy(obs, act, logp, adv, ret):
-        seen.append({"obs": obs.copy(), "adv": adv.copy(), "ret": ret.copy(),
+    def spy(obs, act, logp, adv, ret, val):
+        seen.append({"obs": obs.copy(), "adv": adv.copy(), "ret": ret.copy(), "val": val.copy(),
                      "v_final": agent.value(np.array([[0.2], [1.2]]))})
-        return real(obs, act, logp, adv, ret)
+        return real(obs, act, logp, adv, ret, val)
     agent.update = spy
     return seen
 
@@ -855,17 +861,31 @@ def test_advantages_are_normalised_per_minibatch_where_the_reading_does():
         agent = ppo.PPO(4, 2, hidden=(8,), minibatch_size=64, epochs=2, returns=returns)
         seen, real = [], agent.loss_and_grad
 
-        def spy(obs, act, old_logp, adv, ret):
+        def spy(obs, act, old_logp, adv, *rest):
             seen.append(adv.copy())
-            return real(obs, act, old_logp, adv, ret)
+            return real(obs, act, old_logp, adv, *rest)
         agent.loss_and_grad = spy
         data = _rollout(agent)
         agent.update(*data)
         assert len(seen) == 8
         if normalised:
             assert all(abs(a.mean()) < 1e-12 and np.isclose(a.std(ddof=1), 1.0) for a in seen)
-        else:          # PPO-PyTorch: A = return - V, the critic's at each step
-            assert len(seen[0]) == 64
+        else:          # PPO-PyTorch: A as the rollout gave it, each epoch a reordering
+            for epoch in (seen[:4], seen[4:]):
+                assert np.array_equal(np.sort(np.concatenate(epoch)), np.sort(data[3]))
+
+
+def test_ppo_pytorchs_advantage_is_the_rollouts_at_every_epoch():
+    # PPO-PyTorch (since its commit 25dedb9) computes A = R - V once, from the rollout's V,
+    # before its epochs. So an update given A = 0 never moves the actor, however far the
+    # critic moves over the epochs; A recomputed from each epoch's critic would move it.
+    agent = ppo.PPO(4, 2, hidden=(8,), minibatch_size=256, epochs=20, lr_critic=1e-2,
+                    returns="normalized_mc", fixed_std=0.3, tanh_mean=True, clip_vloss=False)
+    obs, act, logp, _, ret, val = _rollout(agent)
+    actor, critic = agent.actor.params.copy(), agent.critic.params.copy()
+    agent.update(obs, act, logp, np.zeros(256), ret, val)
+    assert np.array_equal(agent.actor.params, actor)
+    assert np.abs(agent.critic.params - critic).max() > 1e-2
 
 
 def test_ppo_loss_is_the_clipped_objective_with_value_and_entropy_terms_by_hand():
@@ -882,13 +902,22 @@ def test_ppo_loss_is_the_clipped_objective_with_value_and_entropy_terms_by_hand(
     l_clip = np.mean(np.minimum(ratio * adv, np.clip(ratio, 0.8, 1.2) * adv))
     v = agent.critic.forward(obs)[0][:, 0]
     entropy = np.sum(np.log(std) + 0.5 * np.log(2 * np.pi * np.e))  # a Gaussian's, per action
+    old_val = v + rng.uniform(-0.6, 0.6, 64)
     by_hand = -l_clip + 0.7 * 0.5 * np.mean((v - ret) ** 2) - 0.05 * entropy
-    loss, stats = agent.loss_and_grad(obs, act, old_logp, adv, ret)
+    agent.clip_vloss = False
+    loss, stats = agent.loss_and_grad(obs, act, old_logp, adv, ret, old_val)
     assert np.isclose(loss, by_hand, rtol=1e-12) and np.isclose(stats["entropy"], entropy)
+    # CleanRL's value clip: V_old + clip(V - V_old, -0.2, 0.2), the larger squared error
+    agent.clip_vloss = True
+    v_clipped = old_val + np.clip(v - old_val, -0.2, 0.2)
+    v_loss = 0.5 * np.mean(np.maximum((v - ret) ** 2, (v_clipped - ret) ** 2))
+    loss, stats = agent.loss_and_grad(obs, act, old_logp, adv, ret, old_val)
+    assert np.isclose(loss, -l_clip + 0.7 * v_loss - 0.05 * entropy, rtol=1e-12)
+    assert v_loss > 0.5 * np.mean((v - ret) ** 2)               # the clip binds
     # More entropy lowers the loss: the bonus's gradient on the log std is -ent_coef.
     base = agent.log_std_grad.copy()
     agent.ent_coef = 0.0
-    agent.loss_and_grad(obs, act, old_logp, adv, ret)
+    agent.loss_and_grad(obs, act, old_logp, adv, ret, old_val)
     assert np.allclose(base - agent.log_std_grad, -0.05)
 
 
@@ -941,6 +970,30 @@ def test_ppo_accepts_a_vector_env_as_it_takes_a_list_of_envs():
     h1 = a1.learn(VecPoint(4), total_steps=1024, log_every=0)
     h2 = a2.learn([PointMass() for _ in range(4)], total_steps=1024, log_every=0)
     assert [h["pg_loss"] for h in h1] == [h["pg_loss"] for h in h2]
+
+
+def test_a_saved_agent_resumes_its_training_bit_for_bit(tmp_path):
+    # 2 updates, save, PPO.load and 2 more give the weights of 4 updates straight: the file
+    # holds the running statistics with their counts, Adam's moments and step counts, the
+    # sampler's state and the steps trained. A deterministic env whose episodes (20 steps) end
+    # with each rollout's share of every env (40 steps), so that a new learn()'s reset is
+    # where the straight run's autoreset is; anneal_lr off (a new call restarts its schedule).
+    class SameStart(PointMass):
+        def reset(self, seed=None, options=None):
+            self.p, self.g, self.t = np.array([-0.5, 0.3]), np.array([0.6, -0.2]), 0
+            return np.concatenate([self.p, self.g]), {}
+    kw = dict(seed=3, rollout_steps=80, minibatch_size=16, anneal_lr=False)
+    straight, first = ppo.PPO(4, 2, **kw), ppo.PPO(4, 2, **kw)
+    straight.learn([SameStart() for _ in range(2)], 4 * 80, log_every=0)
+    first.learn([SameStart() for _ in range(2)], 2 * 80, log_every=0)
+    first.save(tmp_path / "half.npz")
+    resumed = ppo.PPO.load(tmp_path / "half.npz")
+    resumed.learn([SameStart() for _ in range(2)], 2 * 80, log_every=0)
+    for name in ("actor", "critic"):
+        assert np.array_equal(getattr(resumed, name).params, getattr(straight, name).params)
+    assert np.array_equal(resumed.log_std, straight.log_std)
+    assert resumed.total_steps == straight.total_steps == 320
+    assert resumed.rng.bit_generator.state == straight.rng.bit_generator.state
 
 
 def test_ppo_save_load_identical_actions(tmp_path):

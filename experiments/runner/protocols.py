@@ -24,11 +24,12 @@ docs/research.md), which it changes only by seeds, budgets and the search. For e
 # protocol past 3 hours), a tanh on the mean, a fixed (not learned) std, here PPO-PyTorch's
 # own 0.6 lowered by 0.05 every 250,000 steps down to 0.1 (the protocol's runs replace it:
 # scaled_std below, from PAPER_STD = 0.1; sweep_stage2 measures PPO-PyTorch's), gamma 0.99,
-# Monte Carlo returns standardised over the rollout with advantage = return - V, loss
-# -min(...) + 0.5 MSE - 0.01 entropy (vf_coef 1), PyTorch's Adam epsilon and float32; no
-# annealing, gradient clipping, or observation or reward normalisation.
+# Monte Carlo returns standardised over the rollout with advantage = return - V of the rollout,
+# loss -min(...) + 0.5 MSE - 0.01 entropy (vf_coef 1, no value clip), PyTorch's Adam epsilon
+# and float32; no annealing, gradient clipping, or observation or reward normalisation.
 PAPER_PPO = dict(hidden=(32, 32), rollout_steps=2000, epochs=100, minibatch_size=2000,
-                 gamma=0.99, clip=0.2, ent_coef=0.01, vf_coef=1.0, lr_actor=1e-3, lr_critic=1e-4,
+                 gamma=0.99, clip=0.2, ent_coef=0.01, vf_coef=1.0, clip_vloss=False,
+                 lr_actor=1e-3, lr_critic=1e-4,
                  anneal_lr=False, max_grad_norm=None, adam_eps=1e-8, normalize_obs=False,
                  scale_rewards=False, dtype="float32", returns="normalized_mc", fixed_std=0.6,
                  std_decay=(0.05, 250_000, 0.1), tanh_mean=True)
