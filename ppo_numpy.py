@@ -12,24 +12,19 @@ Single file, imports only numpy, so it can be copied alone into another project.
 
 The algorithm is Schulman et al. (2017), in two readings chosen by flags of PPO:
   CleanRL's (the defaults): orthogonal initialisation, a learned state-independent log std,
-      GAE, per-minibatch advantage normalisation, the gradient's norm clipped over both
-      networks together, running observation normalisation, rewards scaled by the std of a
-      running discounted return and clipped at +-10, linear learning-rate annealing and
-      torch.optim.Adam's update, the value loss clipped (clip_vloss). Where it differs: two
-      Adams, so that the actor and the critic can have their own rates (CleanRL has one: with
-      lr_actor = lr_critic they are the same), V(final obs) bootstraps a truncated episode
-      (CleanRL takes a truncation for a termination), and one set of running statistics over
-      all envs (CleanRL's wrappers keep one per env).
+      GAE, per-minibatch advantage normalisation, the value loss clipped, the gradient's norm
+      clipped over both networks, running observation normalisation, rewards scaled by the
+      std of a running discounted return and clipped at +-10, linear learning-rate annealing
+      and torch.optim.Adam. Where it differs: two Adams, so that the actor and the critic can
+      have their own rates (the same as CleanRL's one at equal rates), V(final obs)
+      bootstraps a truncation (CleanRL takes it for a termination), and one set of running
+      statistics over all envs (CleanRL's wrappers keep one per env).
   PPO-PyTorch's (nikhilbarhate99): returns="normalized_mc" (standardised Monte Carlo returns,
-      A = return - V of the rollout, once per update), clip_vloss=False, fixed_std with its
-      schedule std_decay instead of a learned std, and tanh_mean (a tanh on the policy's
-      mean). Where it differs:
-      orthogonal initial weights (PPO-PyTorch: torch's default), the std lowered only between
-      rollouts (PPO-PyTorch's schedule can land inside one), an env's observations and
-      returns kept in float64.
-experiments/checks/ppo_vs_torch.py checks each reading against its reference's own code.
-Spinning Up's reading (rewards-to-go, a KL stop) is a subclass beside the one study that uses
-it, experiments/studies/sweep_stage2.py. PPO's docstring gives every setting.
+      A = return - V of the rollout), clip_vloss=False, a fixed_std with its schedule
+      std_decay, and tanh_mean. Where it differs: orthogonal initial weights, the std lowered
+      only between rollouts, an env's observations and returns kept in float64.
+experiments/checks/ppo_vs_torch.py runs each reading against its reference's own code.
+Spinning Up's reading is a subclass beside the one study that uses it (sweep_stage2.py).
 """
 import json
 import time
@@ -53,7 +48,7 @@ def clip(a, low, high):
 
 
 # ---------------------------------------------------------------------------------------
-# A tanh MLP with a hand-written backward pass
+# The pieces: a tanh MLP with a hand-written backward pass, Adam, running statistics, GAE
 # ---------------------------------------------------------------------------------------
 def orthogonal(shape, gain, rng):
     """A (fan_in, fan_out) matrix with orthonormal rows or columns, times gain (Saxe et al.)."""
@@ -71,14 +66,12 @@ class MLP:
         self.dtype = np.dtype(dtype)
         self.params = np.zeros(sum(m * n + n for m, n in shapes), self.dtype)
         self.grad = np.zeros_like(self.params)
-        self.W, self.b, self.dW, self.db = [], [], [], []
-        i = 0
-        for m, n in shapes:
-            for store, buf in ((self.W, self.params), (self.dW, self.grad)):
-                store.append(buf[i:i + m * n].reshape(m, n))
-            for store, buf in ((self.b, self.params), (self.db, self.grad)):
-                store.append(buf[i + m * n:i + m * n + n])
-            i += m * n + n
+        # Views into the flat vectors: each layer's (W, b) and their gradients (dW, db).
+        ends = np.cumsum([0] + [m * n + n for m, n in shapes])
+        self.W, self.dW = ([a[i:i + m * n].reshape(m, n) for i, (m, n) in zip(ends, shapes)]
+                           for a in (self.params, self.grad))
+        self.b, self.db = ([a[i + m * n:j] for i, j, (m, n) in zip(ends, ends[1:], shapes)]
+                           for a in (self.params, self.grad))
         for k, W in enumerate(self.W):      # biases stay zero
             W[:] = orthogonal(W.shape, out_gain if k == len(self.W) - 1 else np.sqrt(2), rng)
 
@@ -106,9 +99,6 @@ class MLP:
                 dy *= tanh_grad
 
 
-# ---------------------------------------------------------------------------------------
-# Adam with global-norm gradient clipping
-# ---------------------------------------------------------------------------------------
 def clip_grad_norm(grads, max_norm):
     """Scale the arrays in grads in place so that their joint L2 norm is at most max_norm, as
     torch.nn.utils.clip_grad_norm_ does (its 1e-6 included)."""
@@ -122,11 +112,9 @@ def clip_grad_norm(grads, max_norm):
 
 class Adam:
     """Adam (Kingma and Ba, 2015) over a list of parameter arrays, updated in place, as
-    torch.optim.Adam computes it: eps is added to the bias-corrected sqrt(v_hat),
+    torch.optim.Adam computes it (eps on the bias-corrected sqrt(v_hat), not on sqrt(v)):
         m <- b1 m + (1 - b1) g,   v <- b2 v + (1 - b2) g^2,
-        p <- p - lr m_hat / (sqrt(v_hat) + eps),   m_hat = m / (1 - b1^t), v_hat = v / (1 - b2^t).
-    (Kingma and Ba's efficient form puts eps on the uncorrected sqrt(v), an eps 1/sqrt(1 - b2^t)
-    times larger: 32 times at the first step.)"""
+        p <- p - lr m_hat / (sqrt(v_hat) + eps),  m_hat = m / (1 - b1^t), v_hat = v / (1 - b2^t)"""
 
     def __init__(self, params, lr, betas=(0.9, 0.999), eps=1e-5):
         self.params, self.lr, self.betas, self.eps = params, lr, betas, eps
@@ -146,9 +134,6 @@ class Adam:
             p -= step * m / (np.sqrt(v) / root + self.eps)
 
 
-# ---------------------------------------------------------------------------------------
-# Running statistics and GAE
-# ---------------------------------------------------------------------------------------
 class RunningMeanStd:
     """Mean and variance of a stream of batches (Chan et al.'s parallel update)."""
 
@@ -157,8 +142,7 @@ class RunningMeanStd:
 
     def update(self, x):
         n = x.shape[0]
-        # x.sum(axis=0) and np.mean/np.var compute the same, with more overhead per call: this
-        # runs at every environment step.
+        # np.mean/np.var compute the same, with more overhead per call (this runs every step)
         m = np.add.reduce(x, 0) / n
         v = np.add.reduce((x - m) ** 2, 0) / n
         delta, total = m - self.mean, self.count + n
@@ -185,9 +169,6 @@ def compute_gae(rewards, values, next_values, episode_end, gamma, lam):
     return adv, adv + values
 
 
-# ---------------------------------------------------------------------------------------
-# One env or a list of them as a vector env
-# ---------------------------------------------------------------------------------------
 class ListVecEnv:
     """A list of Gymnasium-style envs stepped together, so that learn() takes a student's own
     env (or a list) as it takes a vector env such as darc.TaskEnv. Gymnasium's same-step
@@ -197,14 +178,12 @@ class ListVecEnv:
     def __init__(self, envs):
         self.envs, self.num_envs = list(envs), len(envs)
 
-    def reset(self, seed=None):
-        obs = [env.reset(seed=None if seed is None else seed + i)[0]
-               for i, env in enumerate(self.envs)]
-        return np.array(obs, dtype=float), {}
+    def reset(self, seed=None):       # env i seeded with seed + i
+        return np.array([env.reset(seed=None if seed is None else seed + i)[0]
+                         for i, env in enumerate(self.envs)], dtype=float), {}
 
     def step(self, actions):
-        obs, rew, term, trunc = [], [], [], []
-        final = None
+        obs, rew, term, trunc, final = [], [], [], [], None
         for i, (env, a) in enumerate(zip(self.envs, actions)):
             o, r, te, tr, _ = env.step(a)
             if te or tr:
@@ -247,8 +226,8 @@ class PPO:
       normalize_obs   standardise observations with running statistics (clipped at +-10)
       scale_rewards   divide rewards by the std of a running discounted return, then clip
                       them at +-10 (CleanRL's NormalizeReward and TransformReward)
-      dtype           the networks' float type: "float32" runs an update about 2.7x faster
-                      on a CPU (as PyTorch does by default), "float64" checks gradients exactly
+      dtype           the networks' float type: "float32" (PyTorch's default) runs faster on
+                      a CPU, "float64" checks gradients exactly
       returns         the critic's target and the advantage:
                       "gae": A by GAE, target A + V (CleanRL);
                       "normalized_mc": target the discounted return within the rollout (no
@@ -259,9 +238,8 @@ class PPO:
       std_decay       (step, every, floor): the fixed std falls by step every `every`
                       environment steps, down to floor
       tanh_mean       squash the policy's mean with tanh
-    Each setting is also an attribute of the same name; log_std holds the policy's log std
-    (learned, or the log of the fixed std), total_steps the environment steps trained so far.
-    """
+    Each setting is also an attribute; log_std holds the policy's log std (learned, or the log
+    of the fixed std), total_steps the environment steps trained so far."""
 
     RETURNS = ("gae", "normalized_mc")
 
@@ -304,11 +282,9 @@ class PPO:
     # -- using the policy ----------------------------------------------------------------
     def _check_obs(self, obs):
         obs = np.asarray(obs, dtype=float)
-        if obs.shape[-1:] != (self.obs_dim,) or obs.ndim > 2:
-            raise ValueError(f"observation must have shape ({self.obs_dim},) or "
-                             f"(batch, {self.obs_dim}), got {obs.shape}")
-        if not np.all(np.isfinite(obs)):
-            raise ValueError("observation contains NaN or inf")
+        if obs.shape[-1:] != (self.obs_dim,) or obs.ndim > 2 or not np.all(np.isfinite(obs)):
+            raise ValueError(f"observation must be finite (no NaN or inf) with shape "
+                             f"({self.obs_dim},) or (batch, {self.obs_dim}), got {obs.shape}")
         return obs
 
     def normalize(self, obs):
@@ -328,8 +304,7 @@ class PPO:
         a = np.clip(mean, -1.0, 1.0)
         return a[0] if obs.ndim == 1 else a
 
-    def mean(self, x):
-        """The policy's mean for normalised observations x, and the actor's cache."""
+    def mean(self, x):       # the policy's mean for normalised x, and the actor's cache
         out, cache = self.actor.forward(x)
         return (np.tanh(out) if self.tanh_mean else out), cache
 
@@ -340,8 +315,7 @@ class PPO:
         step, every, floor = self.std_decay
         return max(floor, round(self.fixed_std - step * (self.total_steps // every), 4))
 
-    def value(self, obs):
-        """The critic's V(s) for raw observations (obs_dim,) or (n, obs_dim), normalised first."""
+    def value(self, obs):    # the critic's V(s) for raw observations (obs_dim,) or (n, obs_dim)
         return self.critic.forward(self.normalize(self._check_obs(np.atleast_2d(obs))))[0][:, 0]
 
     # -- the loss and its gradient -------------------------------------------------------
@@ -365,9 +339,8 @@ class PPO:
         pg_loss = -np.mean(np.minimum(ratio * adv, clipped * adv))
         v_err = v[:, 0] - ret
         if self.clip_vloss:
-            # CleanRL's clip: V may move at most clip from the rollout's value, the loss the
-            # larger of the two; the gradient follows the larger one (the clipped one only
-            # inside the clip range, where clip() passes it).
+            # CleanRL's: the larger loss of V and of V kept within clip of the rollout's value;
+            # the gradient the larger one's (the clipped one's only inside the clip range).
             moved = np.clip(v[:, 0] - old_val, -self.clip, self.clip)
             clipped_err = old_val + moved - ret
             larger = v_err ** 2 >= clipped_err ** 2
@@ -378,7 +351,6 @@ class PPO:
             v_loss = 0.5 * np.mean(v_err ** 2)
         entropy = np.sum(self.log_std) + 0.5 * self.act_dim * (1 + LOG_2PI)
         loss = pg_loss + self.vf_coef * v_loss - self.ent_coef * entropy
-
         # The min() passes the gradient of the unclipped term when it is the smaller one.
         dlogp = -(adv * ratio * (ratio * adv <= clipped * adv)) / n
         dmean = dlogp[:, None] * z / std                              # dlogp/dmean = z / std
@@ -387,10 +359,8 @@ class PPO:
         self.actor.backward(a_cache, dmean)
         self.log_std_grad[:] = dlogp @ (z ** 2 - 1) - self.ent_coef   # dlogp/dlog_std = z^2 - 1
         self.critic.backward(c_cache, (self.vf_coef * v_err / n)[:, None])
-        # KL(old || new) from the log-probabilities in float64 (the ratio itself underflows in
-        # float32 once the policy moved far): the log's, CleanRL's non-negative estimator
-        # mean((rho - 1) - log rho), and Spinning Up's mean(log pi_old - log pi), which its
-        # early stop reads (its subclass in experiments/studies/sweep_stage2.py).
+        # KL(old || new) from the log-probabilities in float64 (the ratio underflows in float32):
+        # CleanRL's mean((rho - 1) - log rho), and Spinning Up's mean(log pi_old - log pi).
         stats = {"pg_loss": pg_loss, "v_loss": v_loss, "entropy": entropy,
                  "approx_kl": float(np.mean(np.expm1(log_ratio) - log_ratio)),
                  "sample_kl": -float(np.mean(log_ratio)),
@@ -398,16 +368,13 @@ class PPO:
         return loss, stats
 
     def gradients(self):
-        """Copies of the gradients the last loss_and_grad left: {"actor": the actor's flat
-        parameter vector's, "log_std": the log std's, "critic": the critic's}."""
+        """Copies of the gradients the last loss_and_grad left: {"actor", "log_std", "critic"}."""
         return {"actor": self.actor.grad.copy(), "log_std": self.log_std_grad.copy(),
                 "critic": self.critic.grad.copy()}
 
     def apply_gradients(self):
         """One optimiser step on the gradients the last loss_and_grad left, as update takes it:
-        with max_grad_norm, the norm of all of them clipped together first (CleanRL's
-        clip_grad_norm_, in place), then Adam on the actor (and a learned log std) and on the
-        critic."""
+        their joint norm clipped to max_grad_norm first (in place), then Adam on each network."""
         actor_grads = [self.actor.grad] + [self.log_std_grad] * (self.fixed_std is None)
         stepped = [self.critic.grad] + actor_grads
         if self.max_grad_norm is not None:
@@ -440,8 +407,8 @@ class PPO:
                                              "steps; training stopped")
                 self.apply_gradients()
                 stats.append(s)
-        if not all(np.all(np.isfinite(p)) for p in (self.actor.params, self.critic.params,
-                                                    self.log_std)):
+        if not all(np.isfinite(p).all() for p in (self.actor.params, self.critic.params,
+                                                  self.log_std)):
             raise FloatingPointError(f"a PPO parameter became NaN or inf after "
                                      f"{self.total_steps} steps; training stopped")
         out = {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
@@ -457,12 +424,10 @@ class PPO:
     def learn(self, env, total_steps, callback=None, log_every=1, seed=None):
         """Train for total_steps environment steps. env: a Gymnasium-style env, a list of them,
         or a vector env (num_envs, batched reset/step, same-step autoreset with
-        info["final_obs"]). Prints a progress line every log_every updates (0: never).
-        callback(agent, entry) is called after every update; returning False stops training.
-        Returns the history: one dict per update. A second call, or one on an agent that
-        PPO.load read, goes on from where training stopped (its statistics, optimiser and
-        sampler), the env reset; with anneal_lr, the rates' schedule starts again over the
-        new call's steps, as stable-baselines3's learn(reset_num_timesteps=True) does."""
+        info["final_obs"]). Prints progress every log_every updates (0: never); callback(agent,
+        entry) after every update, False stops training. Returns one dict per update. A second
+        call (or one after PPO.load) goes on from where training stopped, the env reset; with
+        anneal_lr its rates' schedule starts again, as SB3's reset_num_timesteps=True does."""
         if not hasattr(env, "num_envs"):     # not a vector env: a list of envs, or one
             env = ListVecEnv(env if isinstance(env, (list, tuple)) else [env])
         n_env = env.num_envs
@@ -513,9 +478,9 @@ class PPO:
                 buf["rew"][t], buf["end"][t] = rew, end
             if not (np.all(np.isfinite(buf["obs"])) and np.all(np.isfinite(obs))):
                 raise ValueError("the environment returned an observation with NaN or inf")
-            # The log std is fixed during a rollout: all its actions' log-probabilities at once.
-            logp_const = -np.sum(self.log_std) - 0.5 * self.act_dim * LOG_2PI
-            logp = -0.5 * np.sum(buf["eps"] ** 2, axis=2) + logp_const
+            # The std is fixed during a rollout: all its actions' log-probabilities at once.
+            logp = (-0.5 * np.sum(buf["eps"] ** 2, axis=2)
+                    + (-np.sum(self.log_std) - 0.5 * self.act_dim * LOG_2PI))
             # Within an episode the next state's value is the next step's; at its end, end_val.
             val = buf["val"]
             next_val = np.vstack([val[1:], self.value(obs)[None]])
@@ -537,12 +502,10 @@ class PPO:
                      "time": time.perf_counter() - t_start, **stats}
             history.append(entry)
             if log_every and (update % log_every == 0 or update == n_updates - 1):
-                ended = (f"return {entry['mean_return']:9.3f}" if finished
-                         else "no episode ended")
-                print(f"steps {entry['steps']:>8d}  episodes {episodes:>6d}  "
-                      f"{ended}  std {entry['std']:.3g}  "
-                      f"kl {entry['approx_kl']:.4f}  "
-                      f"clip {entry['clip_frac']:.3f}  expl.var {entry['explained_var']:6.3f}  "
+                ended = f"return {entry['mean_return']:9.3f}" if finished else "no episode ended"
+                print(f"steps {entry['steps']:>8d}  episodes {episodes:>6d}  {ended}  std "
+                      f"{entry['std']:.3g}  kl {entry['approx_kl']:.4f}  clip "
+                      f"{entry['clip_frac']:.3f}  expl.var {entry['explained_var']:6.3f}  "
                       f"{entry['sps']:7.0f} steps/s", flush=True)
             if callback is not None and callback(self, entry) is False:
                 break
@@ -563,74 +526,61 @@ class PPO:
     # -- saving --------------------------------------------------------------------------
     FORMAT = "ppo_numpy/2"
 
-    def arrays(self):
-        """What save() writes: the format, the configuration, every learned number and what
-        training needs to go on where it stopped (the running statistics with their counts,
-        Adam's moments and step counts, the sampler's state, the steps trained)."""
-        out = {"format": np.array(self.FORMAT), "config": np.array(json.dumps(self.config)),
-               "actor": self.actor.params, "critic": self.critic.params, "log_std": self.log_std,
-               "rng": np.array(json.dumps(self.rng.bit_generator.state)),
-               "total_steps": np.array(self.total_steps)}
-        for name, rms in (("obs", self.obs_rms), ("ret", self.ret_rms)):
-            out.update({f"{name}_mean": rms.mean, f"{name}_var": rms.var,
-                        f"{name}_count": np.array(rms.count)})
+    def trained_arrays(self):
+        """The arrays training changes, by name (the arrays themselves, not copies)."""
+        out = {"actor": self.actor.params, "critic": self.critic.params, "log_std": self.log_std,
+               "obs_mean": self.obs_rms.mean, "obs_var": self.obs_rms.var}
         for name, opt in (("actor_opt", self.actor_opt), ("critic_opt", self.critic_opt)):
-            out[f"{name}_t"] = np.array(opt.t)
-            for i, (m, v) in enumerate(zip(opt.m, opt.v)):
-                out[f"{name}_m{i}"], out[f"{name}_v{i}"] = m, v
+            out.update({f"{name}_{mv}{i}": a for i in range(len(opt.m))
+                        for mv, a in (("m", opt.m[i]), ("v", opt.v[i]))})
         return out
 
-    def save(self, path):
+    def arrays(self):
+        """What save() writes: the format, the configuration, trained_arrays() and, as JSON,
+        the numbers training needs to go on where it stopped (the statistics' counts, the
+        return's statistics, Adam's step counts, the sampler's state, the steps trained)."""
+        numbers = dict(obs_count=self.obs_rms.count, ret_mean=float(self.ret_rms.mean),
+                       ret_var=float(self.ret_rms.var), ret_count=self.ret_rms.count,
+                       actor_t=self.actor_opt.t, critic_t=self.critic_opt.t,
+                       total_steps=self.total_steps, rng=self.rng.bit_generator.state)
+        return {"format": np.array(self.FORMAT), "config": np.array(json.dumps(self.config)),
+                "numbers": np.array(json.dumps(numbers)), **self.trained_arrays()}
+
+    def save(self, path):    # one .npz file (NumPy adds .npz to a path without it)
         np.savez(path, **self.arrays())
 
     @classmethod
     def from_arrays(cls, data, source="the arrays"):
-        """The agent that arrays() described, ready to act or to learn on; a ValueError if
-        they are not such."""
+        """The agent that arrays() described, ready to act or to learn on (a ValueError if
+        not). A ppo_numpy/1 file (before the training state and the value clip) acts only."""
         try:
-            if str(data["format"]) not in (cls.FORMAT, cls.ACT_ONLY):
+            old = str(data["format"]) == "ppo_numpy/1"
+            if not old and str(data["format"]) != cls.FORMAT:
                 raise KeyError(f"format {str(data['format'])!r}, not {cls.FORMAT!r}")
-            config, act_only = json.loads(str(data["config"])), str(data["format"]) == cls.ACT_ONLY
-            # ACT_ONLY's files come from before the value clip: they trained without one.
-            agent = cls(**({"clip_vloss": False} if act_only else {}), **config)
-            targets = {"actor": agent.actor.params, "critic": agent.critic.params,
-                       "log_std": agent.log_std}
-            if act_only:
-                return agent._read_act_only(data, targets)
-            for name, rms in (("obs", agent.obs_rms), ("ret", agent.ret_rms)):
-                rms.mean, rms.var = np.zeros_like(rms.mean), np.zeros_like(rms.var)
-                targets.update({f"{name}_mean": rms.mean, f"{name}_var": rms.var})
-                rms.count = float(data[f"{name}_count"])
-            for name, opt in (("actor_opt", agent.actor_opt), ("critic_opt", agent.critic_opt)):
-                opt.t = int(data[f"{name}_t"])
-                targets.update({f"{name}_{mv}{i}": a for i in range(len(opt.m))
-                                for mv, a in (("m", opt.m[i]), ("v", opt.v[i]))})
-            for name, dst in targets.items():
+            agent = cls(**({"clip_vloss": False} if old else {}),
+                        **json.loads(str(data["config"])))
+            for name, dst in agent.trained_arrays().items():
+                if "opt_" in name and old:
+                    continue
                 if np.shape(data[name]) != dst.shape:
                     raise ValueError(f"{name} has shape {np.shape(data[name])}, expected "
                                      f"{dst.shape}")
                 dst[...] = data[name]
-            agent.rng.bit_generator.state = json.loads(str(data["rng"]))
-            agent.total_steps = int(data["total_steps"])
+            if old:
+                agent.obs_rms.count, agent.ret_rms.var = float(data["obs_count"]), float(
+                    data["ret_var"])
+                return agent
+            n = json.loads(str(data["numbers"]))
+            agent.obs_rms.count, agent.ret_rms.count = n["obs_count"], n["ret_count"]
+            agent.ret_rms.mean, agent.ret_rms.var = map(np.float64, (n["ret_mean"], n["ret_var"]))
+            agent.actor_opt.t, agent.critic_opt.t = n["actor_t"], n["critic_t"]
+            agent.rng.bit_generator.state, agent.total_steps = n["rng"], n["total_steps"]
         except (KeyError, ValueError, TypeError) as e:
             raise ValueError(f"{source} is not an agent written by PPO.save ({e})") from None
         return agent
 
-    # The format before the training state was saved: the file acts as trained, and learn()
-    # on it starts the optimiser and the return statistics afresh.
-    ACT_ONLY = "ppo_numpy/1"
-
-    def _read_act_only(self, data, targets):
-        for name, dst in {**targets, "obs_mean": self.obs_rms.mean,
-                          "obs_var": self.obs_rms.var}.items():
-            if data[name].shape != dst.shape:
-                raise ValueError(f"{name} has shape {data[name].shape}, expected {dst.shape}")
-            dst[:] = data[name]
-        self.obs_rms.count, self.ret_rms.var = float(data["obs_count"]), float(data["ret_var"])
-        return self
-
     @classmethod
-    def load(cls, path):
+    def load(cls, path):    # the agent save() wrote
         return cls.from_arrays(read_npz(path, "PPO.save"), path)
 
 
