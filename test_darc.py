@@ -1651,103 +1651,83 @@ def test_the_command_refuses_what_a_protocol_lacks_before_anything_runs(tmp_path
         assert not (tmp_path / "refused").exists()
 
 
-def test_the_readmes_figures_are_the_committed_runs_and_settings():
-    import inspect
+def test_the_readmes_figures_are_what_readme_tables_writes_from_results():
+    # Each generated block as `python -m experiments.docs.readme_tables --write` writes it from
+    # results/ (a README that differs: run that, or change the generator, not the README).
     from experiments.docs import readme_tables
-    from experiments.runner import protocols
     readme = open(os.path.join(HERE, "README.md")).read()
     assert len(readme) <= 10_000
-    # The results tables, as readme_tables prints them from results/ and results/paper/.
-    assert readme_tables.readme_tables() in readme
-    text = " ".join(readme.split())       # the prose, its lines joined
-    rows = lambda path: [json.loads(line) for line in open(os.path.join(HERE, path))]
-    with open(os.path.join(HERE, "results", "paper", "summary.json")) as f:
-        paper_run = json.load(f)
-    darc_ = [paper_run[task]["darc"] for task in ("reach", "obstacle")]
-    assert ("this DARC reaches {0[success]}/{0[n]} and {1[success]}/{1[n]} targets"
-            .format(*darc_) in text)
-    paper, mine = protocols.PROTOCOLS["paper"], protocols.PROTOCOLS["ours"]
-    assert f"{', '.join(str(mine[t]['seeds']) for t in ('reach', 'obstacle'))} and " \
-           f"{mine['circle']['seeds']} seeds" in text
-    assert all(paper[t]["seeds"] == mine[t]["seeds"] for t in darc.TASKS)
-    fair = rows("results/sweeps/fair_baseline.jsonl")
-    seeds = lambda config: " + ".join(str(r["test"]) for r in sorted(
-        (r for r in fair if r["config"] == config), key=lambda r: r["seed"]))
-    assert (f"(reaching, 2 seeds: {seeds('ppo')} /128; without the time left "
-            f"{seeds('ppo_no_time_left')})" in text)
-    ours = [r for r in rows("results/sweeps/mujoco_check.jsonl") if r["protocol"] == "ours"]
-    moved = max(abs(r["pymunk"]["success"] - r["mujoco"]["success"])
-                for r in ours if "n" in r["pymunk"])
-    assert f"ours moves by {('no', 'one', 'two')[moved]} target at most" in text
-    # The differences table against experiments/studies/appendix_table.py's committed output.
-    appendix = open(os.path.join(HERE, "results", "sweeps", "appendix_table.md")).read()
-    cell = lambda name: re.findall(r"\[(-?[\d.]+), (-?[\d.]+)\], ±([\d.]+)",
-                                   appendix.split(f"| {name} |")[1].split("\n")[0])
-    (q2_lo, q2_hi, q2_noise), paper_q2 = cell("q2 (rad)")[1], cell("q2 (rad)")[2]
-    assert f"obstacle task: q2 in [{q2_lo}, {q2_hi}], q̇1 ≤ {cell('q̇1 (rad/s)')[1][1]}" in text
-    assert f"± 5 % noise is ± {q2_noise} rad, not ± {paper_q2[2]}" in text
-    paper_q1dot = cell("q̇1 (rad/s)")[2]
-    assert (f"q2 in [{paper_q2[0]}, {float(paper_q2[1]):.1f}] rad, q̇1 ≤ {paper_q1dot[1]} rad/s"
-            in text)
-    box = re.search(r"obstacle: .* x (-[\d.]+) to ([\d.]+)", appendix).groups()
-    assert (f"the ± {darc.ARM_REACH:.2f} m context box is thus [−{-float(box[0]):.1f}, "
-            f"{float(box[1]):.1f}] to the CESN" in text)
-    assert "Adopted for the paper protocol: no, stage 1 is worse" in appendix
-    today, pick = re.search(r"\| obstacle \| \d+, (\d+) \| \d+, (\d+) \|", appendix).groups()
-    mm = re.search(r"\| circle \| ([\d.]+) mm \| ([\d.]+) mm \|", appendix).groups()
-    assert re.search(r"\| \(-30, 57\) \| 1.41 \|", appendix)       # the rule's pick
-    assert (f"from (−30°, 57°), closest to the Appendix table, the protocol's CESN alone does "
-            f"worse: {pick} obstacle test targets, not {today}; the circle {float(mm[1]):.1f} mm, "
-            f"not {float(mm[0]):.1f}" in text)
-    assert "(−90°, 90°)" in text and np.allclose(np.degrees(r2d.HOME_Q), (-90, 90))
-    assert (f"the PD's set-point moves at {r2d.REF_SPEED:.0f} rad/s: at 8 some demonstrations "
-            "fail" in text)
-    # the rule's pick at 3, 4.5, 6 and 8 rad/s: at 8 a demonstration fails
-    assert re.search(r"\n\| \(-30, 57\) \| [\d.]+ \| [\d.]+ \| 1.41 \| - \|", appendix)
-    # The settings, against protocols.py and darc.py.
-    reach = darc.TASKS["reach"]
-    assert f"bonus {reach['bonus']:.0f} − {reach['gamma_L']:.0f} L" in text
-    std_cm = protocols.PAPER_STD * darc.ARM_REACH * 100
-    assert f"a fixed std of {protocols.PAPER_STD} ({std_cm:.0f} cm" in text
-    assert (f"{len(darc.training_targets()[0])} ({len(darc.training_targets(darc.OBSTACLE)[0])}) "
-            "demonstrated, 64 test" in text)
-    resolved = {p: {t: reproduce.run_settings(p, t) for t in darc.TASKS} for p in PROTOCOLS}
-    paper, mine = resolved["paper"], resolved["ours"]
-    cesn = lambda p, task, key: p[task]["cesn"][key]
-    assert (f"{cesn(paper, 'obstacle', 'n_reservoir')} units, leak "
-            f"{cesn(paper, 'obstacle', 'leak')} (reaching: {cesn(paper, 'reach', 'n_reservoir')}, "
-            f"leak {cesn(paper, 'reach', 'leak')}, spectral radius "
-            f"{cesn(paper, 'reach', 'spectral_radius')}, ridge "
-            f"{cesn(paper, 'reach', 'ridge'):.0e}".replace("e-06", "e-6") in text)
-    assert (f"{cesn(mine, 'reach', 'n_reservoir')} units, leak {cesn(mine, 'reach', 'leak'):.0f}, "
-            f"ridge {cesn(mine, 'reach', 'ridge'):.0f} (obstacle {cesn(mine, 'obstacle', 'ridge')})"
-            in text)
-    assert cesn(paper, "circle", "ridge") == cesn(paper, "obstacle", "ridge")
-    assert (f"one of its own on those demonstrations, ridge {cesn(mine, 'circle', 'ridge'):.0f}"
-            in text)
-    std = protocols.scaled_std(protocols.PAPER_STD, 1000)
-    assert (f"two hidden layers of {protocols.PAPER_PPO['hidden'][0]} (64: 3 hours); a fixed std "
-            f"{std['fixed_std']} falling to {std['std_decay'][2]:.3f}" in text)
-    assert protocols.CIRCLE_ROLLOUT["rollout_steps"] == 33 * 60
-    assert "(circle: 33 envs × 60)" in text and paper["circle"]["darc"]["num_envs"] == 33
-    k = lambda p, model: " / ".join(f"{p[t][model]['episodes'] // 1000}k" for t in darc.TASKS)
-    assert f"{k(paper, 'darc')}, PPO {k(paper, 'ppo')}" in text
-    assert f"| {k(mine, 'darc')} |" in text and k(mine, "darc") == k(mine, "ppo")
-    circle, obstacle = darc.TASKS["circle"], darc.OBSTACLE
-    gap = (np.linalg.norm(np.subtract(circle["center"], obstacle.center)) - circle["radius"]
-           - obstacle.radius)
-    assert (f"centre ({circle['center'][0] * 100:.0f}, {circle['center'][1] * 100:.0f}) cm, radius "
-            f"{circle['radius'] * 100:.0f} cm, around the obstacle" in text)
-    assert f"counter-clockwise from the bottom; {gap * 100:.0f} cm from our obstacle" in text
-    assert (f"the obstacle r = {obstacle.radius * 100:.0f} cm at ({obstacle.center[0] * 100:.0f}, "
-            f"{obstacle.center[1] * 100:.0f}) cm" in text)
-    delta = [mine[t]["darc"]["env_kw"]["delta"] for t in ("reach", "obstacle")]
-    assert f"changed by d · a (d = {delta[0]:.0f}, obstacle {delta[1]};" in text
-    assert len(protocols.PAPER_PPO["hidden"]) == 2
-    fit = inspect.signature(darc.CESN.fit).parameters
-    assert fit["copies"].default == 10 and fit["noise"].default == 0.05
-    assert "u2); 10 noisy copies" in text and "so ± 5 % noise is" in text
+    assert readme_tables.write(readme) == readme
+    for name, text in readme_tables.blocks().items():
+        assert f"<!-- readme_tables: {name} -->\n{text}\n<!-- end -->\n" in readme
+    with pytest.raises(ValueError, match="settings"):     # a block gone: refused, not skipped
+        readme_tables.write(readme.replace("<!-- readme_tables: settings -->", ""))
 
+
+def test_readme_tables_reads_its_figures_from_the_committed_files(tmp_path):
+    from experiments.docs import readme_tables
+    files = ["summary.json", "paper/summary.json", "sweeps/fair_baseline.jsonl",
+             "sweeps/mujoco_check.jsonl", "sweeps/appendix_table.md"]
+    for name in files:        # a copy of what the generator reads, then changed
+        (tmp_path / "results" / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(os.path.join(HERE, "results", name), tmp_path / "results" / name)
+    assert readme_tables.blocks(tmp_path) == readme_tables.blocks()
+    path = lambda name: tmp_path / "results" / name
+    ours, paper = (json.loads(path(n).read_text()) for n in ("summary.json", "paper/summary.json"))
+    paper["reach"]["darc"]["success"] = 3
+    paper["obstacle"]["settings"]["darc"]["ppo_kw"]["fixed_std"] = 0.2
+    paper["circle"]["settings"]["darc"].update(num_envs=30)
+    paper["circle"]["settings"]["darc"]["ppo_kw"]["rollout_steps"] = 30 * 60
+    ours["circle"]["settings"]["seeds"] = 5
+    ours["obstacle"]["settings"]["cesn"]["ridge"] = 0.3
+    ours["reach"]["settings"]["darc"]["env_kw"]["delta"] = 0.5
+    ours["reach"]["settings"]["darc"]["episodes"] = 30_000
+    ours["reach"]["ppo"]["success"] = 120               # ours' PPO first on reaching
+    for name, summary in (("summary.json", ours), ("paper/summary.json", paper)):
+        path(name).write_text(json.dumps(summary))
+    fair = [json.loads(line) for line in path("sweeps/fair_baseline.jsonl").open()]
+    for row in fair:
+        row["test"] += 2 if (row["config"], row["seed"]) == ("ppo", 0) else 0
+    path("sweeps/fair_baseline.jsonl").write_text("".join(json.dumps(r) + "\n" for r in fair))
+    checks = [json.loads(line) for line in path("sweeps/mujoco_check.jsonl").open()]
+    moved = next(r for r in checks if r["protocol"] == "ours" and r["model"] == "darc")
+    moved["mujoco"]["success"] = moved["pymunk"]["success"] - 2
+    path("sweeps/mujoco_check.jsonl").write_text("".join(json.dumps(r) + "\n" for r in checks))
+    appendix = path("sweeps/appendix_table.md").read_text()
+    for old, new in (("| [1.26, 2.15], ±0.04 |", "| [1.3, 2.15], ±0.05 |"),
+                     ("| obstacle | 303, 53 | 307, 36 |", "| obstacle | 303, 53 | 307, 40 |")):
+        assert old in appendix
+        appendix = appendix.replace(old, new)
+    path("sweeps/appendix_table.md").write_text(appendix)
+    before, after = readme_tables.blocks(), readme_tables.blocks(tmp_path)
+    for name, was, now in (
+            ("results", "2, 4 and 3 seeds, each",
+             "2, 4 and 3 seeds (ours: 2, 4 and 5 seeds), each"),
+            ("results", "ours moves by one target at most", "ours moves by two targets at most"),
+            ("results", "| darc | 77/128 | 0/128 (0) |", "| darc | 77/128 | 3/128 (0) |"),
+            ("results", "this DARC reaches 0/128 and", "this DARC reaches 3/128 and"),
+            ("results", "a fixed std of 0.1 (2 cm of context)", "a fixed std of 0.2 (4 cm of"),
+            ("results", "ours puts DARC first on every task, as the paper does (but its PPO last "
+                        "on every task)", "ours puts DARC first only on the obstacle task and the "
+                                          "circle (but its PPO last on the obstacle task and the"),
+            ("settings", "a fixed std 0.1 falling", "a fixed std 0.2 falling"),
+            ("settings", "(circle: 33 envs × 60)", "(circle: 30 envs × 60)"),
+            ("settings", "ridge 1 (obstacle 0.1)", "ridge 1 (obstacle 0.3)"),
+            ("settings", "(d = 1, obstacle 0.25; circle: set)", "(d = 0.5, obstacle 0.25;"),
+            ("settings", "| 20k / 15k / 6k |", "| 30k / 15k / 6k, PPO 20k / 15k / 6k |"),
+            ("settings", "2 seeds: 7 + 0 /128;", "2 seeds: 9 + 0 /128;"),
+            ("settings", "q2 in [1.26, 2.15], q̇1 ≤ 5.95, so ± 5 % noise is ± 0.04 rad",
+                         "q2 in [1.3, 2.15], q̇1 ≤ 5.95, so ± 5 % noise is ± 0.05 rad"),
+            ("settings", "36 obstacle test targets, not 53", "40 obstacle test targets, not 53")):
+        text = " ".join(after[name].split())         # the prose, its lines joined
+        assert was in " ".join(before[name].split()) and was not in text, was
+        assert now in text, now
+    # --write changes the blocks and nothing else.
+    readme = open(os.path.join(HERE, "README.md")).read()
+    rewritten = readme_tables.write(readme, tmp_path)
+    outside = lambda text: re.sub(r"<!-- readme_tables: .*?<!-- end -->", "", text, flags=re.S)
+    assert rewritten != readme and outside(rewritten) == outside(readme)
+    assert readme_tables.write(rewritten) == readme
 
 @slow
 def test_the_appendix_table_as_committed():
