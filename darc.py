@@ -28,7 +28,8 @@ import numpy as np
 import ppo_numpy
 import reacher2d as r2d
 
-RESERVOIR, AUGMENTATION, GOALS = 2, 3, 4   # a seed's streams (ppo_numpy.random_stream; PPO: 0, 1)
+# A seed's streams (ppo_numpy.random_stream; PPO's are 0 and 1), so that no two uses share numbers.
+RESERVOIR, AUGMENTATION, GOALS, SEARCH = 2, 3, 4, 5
 
 def need(ok, message):
     """Refuse bad input where it enters, with a message that names it."""
@@ -64,16 +65,17 @@ class CESN:
 
     def reset(self, batch=None):
         """Zero the state for `batch` parallel episodes (None: one episode, state shape (1, N))."""
-        self.x = np.zeros((1 if batch is None else batch, self.n_reservoir))
+        self.x = np.zeros((1 if batch is None else batch, self.n_reservoir), self.W_x.dtype)
 
     def update(self, c, f=None):
         """Eq. 1-2 for c and f (None: none), each (batch, n) or (n,). Returns x (batch, N)."""
         for name, v, n in (("context", c, self.n_context), ("feedback", f, self.n_feedback)):
             need(n == 0 or (np.shape(v) in ((n,), (len(self.x), n)) and np.all(np.isfinite(v))),
                  f"{name} must be finite with shape ({len(self.x)}, {n}) or ({n},)")
-        drive = self.W_b + ((np.asarray(c, float) - self.c_center) / self.c_half) @ self.W_c.T
+        dtype = self.W_x.dtype     # float64, or float32 for the closed loop (closed_loop())
+        drive = self.W_b + ((np.asarray(c, dtype) - self.c_center) / self.c_half) @ self.W_c.T
         if f is not None:
-            drive = drive + ((np.asarray(f, float) - self.f_center) / self.f_half) @ self.W_f.T
+            drive = drive + ((np.asarray(f, dtype) - self.f_center) / self.f_half) @ self.W_f.T
         self.x = (1 - self.leak) * self.x + self.leak * np.tanh(self.x @ self.W_x.T + drive)
         return self.x
 
@@ -85,6 +87,16 @@ class CESN:
     def step(self, c, f=None):
         """One closed-loop step: update with (c, f), then y = readout (batch, n_output)."""
         return self.readout(self.update(c, f))
+
+    def closed_loop(self):
+        """A copy for driving the arm: the same weights in float32 and a state of its own. The
+        step is 2.5x as fast (profile.py) and its rounding (1e-7) is far below the arm's own
+        scale; fit() stays float64, where the ridge regression needs the digits."""
+        loop = copy.copy(self)
+        for name in ("W_x", "W_c", "W_f", "W_b", "W_out", "c_center", "c_half", "f_center",
+                     "f_half", "x"):
+            setattr(loop, name, getattr(self, name).astype(np.float32))
+        return loop
 
     def fit(self, demos, washout=0, augment=None, copies=10, noise=0.05, seed=0):
         """Eq. 3 on demos' teacher-forced states after `washout`, and on `copies` copies of noisy
@@ -158,9 +170,10 @@ ACTIONS = ("context", "offset", "increment")
 ARM_REACH, OFFSET_RANGE = r2d.L1 + r2d.L2, 0.2      # m
 STAY_RADIUS, SUCCESS_RADIUS, COLLISION_PENALTY = 0.005, 0.01, -10.0
 # Each kind's recipe (docs/research.md): the CESN's ridge (0.1 reaches round the obstacle), DARC's
-# and PPO's env and PPO settings (reaching's 2 decisions: Monte Carlo returns, a small initial std).
+# and PPO's env and PPO settings (reaching's 2 decisions: Monte Carlo returns, a small initial std);
+# every PPO in float32 (an update 1.3x as fast as in float64: experiments/studies/profile.py).
 _REACH_PPO = dict(rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3,
-                  lr_critic=1e-3)
+                  lr_critic=1e-3, dtype="float32")
 RECIPES = {
     "reaching": dict(cesn=dict(ridge=1.0), darc=dict(
         env_kw=dict(action="increment", delta=1.0, time_left=True, focus=0.9),
@@ -168,11 +181,11 @@ RECIPES = {
         env_kw=dict(time_left=True, focus=0.75), ppo_kw=dict(_REACH_PPO, init_log_std=-4.0))),
     "obstacle": dict(cesn=dict(ridge=0.1), darc=dict(
         env_kw=dict(action="increment", delta=0.25, time_left=True, focus=0.75),
-        ppo_kw=dict(init_log_std=-2.0)), ppo=dict(
-        env_kw=dict(time_left=True, focus=0.75), ppo_kw=dict(init_log_std=-4.0))),
+        ppo_kw=dict(init_log_std=-2.0, dtype="float32")), ppo=dict(
+        env_kw=dict(time_left=True, focus=0.75), ppo_kw=dict(init_log_std=-4.0, dtype="float32"))),
     "tracking": dict(cesn=dict(ridge=1.0), darc=dict(
-        env_kw=dict(action="offset"), ppo_kw=dict(init_log_std=-3.0)), ppo=dict(
-        env_kw={}, ppo_kw=dict(init_log_std=-1.5))),
+        env_kw=dict(action="offset"), ppo_kw=dict(init_log_std=-3.0, dtype="float32")), ppo=dict(
+        env_kw={}, ppo_kw=dict(init_log_std=-1.5, dtype="float32"))),
 }
 
 def kind(task):
@@ -350,8 +363,9 @@ class TaskEnv:
              f"num_envs must be a positive integer, got {num_envs!r}")
         n = self.num_envs = int(num_envs)
         self.steps, self.k, self.autoreset = self.task["steps"], self.task["k"], bool(autoreset)
-        # A shallow copy: the CESN's weights, a state of its own (evaluating leaves training's).
-        self.cesn, self.rng = copy.copy(cesn), ppo_numpy.random_stream(seed, GOALS)
+        # Its own float32 copy of the CESN, with a state of its own (evaluating leaves training's).
+        self.cesn = None if cesn is None else cesn.closed_loop()
+        self.rng = ppo_numpy.random_stream(seed, GOALS)
         self.arms = (arms or r2d.Reacher2DVec)(n, obstacle=self.task["obstacle"])
         box = lambda shape, bound: r2d.Box(np.full(shape, -bound), np.full(shape, bound))
         self.single_observation_space = box(self.obs_dim, np.inf)
@@ -547,7 +561,7 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
         candidates = np.clip(np.asarray(candidates, float), -1.0, 1.0)
         need(candidates.shape[1:] == (phases, 2), f"candidates must be (m, {phases}, 2)")
     env_kw, goals = {"action": "offset", **(env_kw or {})}, np.asarray(goals, float)
-    n, rng = len(goals), np.random.default_rng(seed)
+    n, rng = len(goals), ppo_numpy.random_stream(seed, SEARCH)
     mean, std = np.zeros((n, phases, 2)), np.full((n, phases, 2), float(init_std))
     if env_kw["action"] == "context":            # the CESN alone is a = target / ARM_REACH
         need(goals.ndim == 2, "the search with action='context' needs static goals (n, 2)")

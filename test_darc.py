@@ -1171,15 +1171,16 @@ def test_task_env_actions_give_the_hand_computed_contexts_and_rewards():
             seen.append(info["contexts"][:, 0])
         assert done[0] and len(tips) == 51 and obs.shape == (1, env.obs_dim)
         assert env.obs_dim == 12 + 2 * (action == "increment")
-        # Replay by hand: the same CESN with the context held for 25 steps, the same arm.
-        arm = r2d.Reacher2DVec(1)
+        # Replay by hand: the same CESN (its float32 closed loop) with the context held for 25
+        # steps, the same arm.
+        arm, loop = r2d.Reacher2DVec(1), cesn.closed_loop()
         arm.reset(options={"target": goal[0]})
-        cesn.reset(1)
+        loop.reset(1)
         by_hand, path, tip = [0.0, 0.0], 0.0, arm.fingertip[0]
         for t in range(50):
             context = contexts[t // 25]
             assert np.allclose(seen[t // 25][t % 25], context, rtol=0, atol=1e-15)
-            u = cesn.step(context, np.hstack([arm.q, arm.qdot]))[:, 2:]
+            u = loop.step(context, np.hstack([arm.q, arm.qdot]))[:, 2:]
             arm.step(np.clip(u, -1, 1))
             assert np.allclose(arm.fingertip[0], tips[t + 1])
             path += np.linalg.norm(arm.fingertip[0] - tip)
@@ -1192,6 +1193,14 @@ def test_task_env_actions_give_the_hand_computed_contexts_and_rewards():
         assert np.allclose(rewards, by_hand)
         assert np.isclose(info["path_length"][0], path)
     assert paid >= 1      # the CESN alone reaches its training target
+    # The float32 closed loop drives the arm as the float64 CESN does, to its rounding.
+    loop = cesn.closed_loop()
+    assert loop.W_x.dtype == np.float32 and cesn.W_x.dtype == np.float64
+    c, f = np.array([[0.12, 0.05]]), np.zeros((1, 4))
+    cesn.reset(1), loop.reset(1)
+    for _ in range(50):
+        y64, y32 = cesn.step(c, f), loop.step(c, f)
+    assert y32.dtype == np.float32 and np.abs(y64 - y32).max() < 1e-5
 
 
 def test_context_action_of_the_target_is_the_cesn_alone_and_bad_options_raise():
