@@ -30,9 +30,8 @@ import pymunk.batch
 L1, L2 = 0.10, 0.11          # link lengths (m); L2 is elbow -> fingertip
 LINK_RADIUS = 0.01           # capsule radius (m), used for collisions
 LINK_MASS = 0.036            # kg per link
-# The joints of Gymnasium's Reacher-v5, as its reacher.xml names them; MuJoCo steps 10 ms
-# twice per action (DT). Beside the armature the links' own inertia (~1e-4 kg m^2) is small,
-# so each joint is nearly a damped rotor: qdd_i = GEAR a_i - DAMPING qdot_i (per unit armature).
+# The joints of Gymnasium's Reacher-v5 (its reacher.xml's names), each nearly a damped rotor:
+# qdd_i = GEAR a_i - DAMPING qdot_i per unit armature. MuJoCo steps 10 ms twice per action (DT).
 ARMATURE = 1.0               # kg m^2 of rotor inertia on each hinge ("armature")
 DAMPING = 1.0                # N m s / rad of viscous damping on each hinge ("damping")
 GEAR = 200.0                 # N m of motor torque per unit action ("gear")
@@ -103,9 +102,8 @@ def inverse_kinematics(p, elbow=1):
     c2 = (d2 - L1 ** 2 - L2 ** 2) / (2 * L1 * L2)
     if np.any(np.abs(c2) > 1 + 1e-12):
         bad = p.reshape(-1, 2)[np.abs(c2.reshape(-1)) > 1 + 1e-12]
-        raise ValueError(f"{len(bad)} target(s) unreachable, the first {bad[0].tolist()}: a "
-                         f"target's distance from the base must lie in [{abs(L1 - L2):.3f}, "
-                         f"{L1 + L2:.3f}] m")
+        raise ValueError(f"{len(bad)} target(s) unreachable, the first {bad[0].tolist()}: its "
+                         f"distance from the base must be in [{abs(L1 - L2):.3f}, {L1 + L2:.3f}] m")
     q2 = elbow * np.arccos(np.clip(c2, -1.0, 1.0))
     q1 = np.arctan2(p[..., 1], p[..., 0]) - np.arctan2(L2 * np.sin(q2), L1 + L2 * np.cos(q2))
     q1 = (q1 + np.pi) % (2 * np.pi) - np.pi
@@ -333,8 +331,7 @@ class Reacher2DVec:
     #     tau_link = GEAR (a1, a1 + a2) - DAMPING theta_dot,
     # then theta_dd = GEAR (a1, a1 + a2) - DAMPING theta_dot (per unit armature), and
     # q2_dd = theta2_dd - theta1_dd = GEAR a2 - DAMPING q2_dot: each joint a damped rotor, as in
-    # Reacher, up to the links' own inertia. (Joint torques between the links, or damping
-    # there, would couple the joints through the armature as Reacher's are not.)
+    # Reacher, up to the links' own inertia (joint torques between the links would couple them).
     # The damping is applied here and not by pymunk: its DampedRotarySpring damps with the links'
     # own inertias only, ignoring the joints, and under-damps by ~15 % at these step sizes.
     def _substeps(self, a, h):
@@ -497,7 +494,8 @@ def plan_path(q0, q_goal, obstacle=None):
     if obstacle is None:
         return [goal]
     if obstacle_clearance(goal, obstacle) <= 0:
-        raise ValueError(f"the goal q={goal.tolist()} puts the arm inside the obstacle")
+        raise ValueError(f"no collision-free path for the PD controller: the arm resting at "
+                         f"q={goal.tolist()} crosses the obstacle")
     if _segment_is_free(q0, goal, obstacle):
         return [goal]
     # One via-point: check the two segments of every grid candidate at once.
@@ -515,7 +513,8 @@ def plan_path(q0, q_goal, obstacle=None):
         a, b = np.array([q0[0], q2]), np.array([goal[0], q2])
         if all(_segment_is_free(u, v, obstacle) for u, v in ((q0, a), (a, b), (b, goal))):
             return [a, b, goal]
-    raise ValueError(f"no collision-free path found to q={goal.tolist()}")
+    raise ValueError(f"no collision-free path for the PD controller around the obstacle to "
+                     f"q={goal.tolist()}")
 
 
 def reference_trajectory(q0, waypoints, steps, speed=REF_SPEED, dt=DT):
@@ -539,9 +538,7 @@ def collect_demonstrations(targets, steps, obstacle=None, q0=None, arms=None):
     q0: the start pose (default HOME_Q, read at the call, as the arms' reset reads it).
     arms: a callable (n, obstacle) -> the vector arm (default Reacher2DVec; any class with its
     q, qdot, fingertip, target, reset and step, such as a MuJoCo arm)."""
-    targets = np.asarray(targets, float)
-    if targets.ndim == 1:
-        targets = targets[None]
+    targets = np.atleast_2d(np.asarray(targets, float))     # one target: (2,) -> (1, 2)
     moving = targets.ndim == 3
     if (targets.shape[-1] != 2 or len(targets) == 0 or targets.ndim > 3
             or (moving and targets.shape[1] != steps)):
@@ -554,8 +551,14 @@ def collect_demonstrations(targets, steps, obstacle=None, q0=None, arms=None):
     if moving:
         q_ref = inverse_kinematics(context)
     else:   # a planned path per target, then every arm steps together
-        q_ref = np.stack([reference_trajectory(q, plan_path(q, inverse_kinematics(g), obstacle),
-                                               steps, REF_SPEED) for q, g in zip(env.q, targets)])
+        q_ref = []
+        for i, (q, g) in enumerate(zip(env.q, targets)):
+            try:
+                path = plan_path(q, inverse_kinematics(g), obstacle)
+            except ValueError as e:     # the target named as the caller gave it, not by its q
+                raise ValueError(f"goal {i} at ({g[0]:.4g}, {g[1]:.4g}) m: {e}") from None
+            q_ref.append(reference_trajectory(q, path, steps, REF_SPEED))
+        q_ref = np.stack(q_ref)
     fb, traj, hit = np.zeros((n, steps, 4)), np.zeros((n, steps, 4)), np.zeros((n, steps), bool)
     for t in range(steps):
         env.target = context[:, t]

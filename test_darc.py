@@ -205,6 +205,17 @@ def test_pd_demonstrations_go_around_the_obstacle():
     assert sum(int(d["collisions"].sum()) for d in demos) == 0
 
 
+def test_a_target_the_pd_controller_cannot_plan_to_is_refused_by_index_and_position():
+    # Behind the obstacle and outside it, but the arm resting there would cross it: no path.
+    goals = [(0.1, 0.1), (0.17, 0.07)]
+    assert darc.check_goals(darc.task_spec("obstacle"), goals).shape == (2, 2)
+    for call in (lambda: r2d.collect_demonstrations(goals, 20, obstacle=darc.OBSTACLE),
+                 lambda: darc.evaluate_pd("obstacle", goals)):
+        with pytest.raises(ValueError, match=r"goal 1 at \(0\.17, 0\.07\) m: no collision-free "
+                                             "path for the PD controller"):
+            call()
+
+
 def test_collision_flag_matches_segment_circle_geometry():
     env, rng = r2d.Reacher2DVec(1, obstacle=OBSTACLE), np.random.default_rng(3)
     hits = 0
