@@ -1,6 +1,7 @@
 """DARC: a Context-based Echo State Network (stage 1) whose context a PPO agent modulates (stage 2).
 
-Koulaeizadeh and Oztop, arXiv 2411.10991. Beside reacher2d.py and ppo_numpy.py it runs alone:
+Koulaeizadeh and Oztop, arXiv 2411.10991; the reproduction (`python darc.py`) is in
+experiments/runner/. Beside reacher2d.py and ppo_numpy.py it runs alone:
 
     import os, platform
     # Before NumPy loads: one BLAS thread and AVX2's code paths give PPO these numbers anywhere.
@@ -17,8 +18,7 @@ Koulaeizadeh and Oztop, arXiv 2411.10991. Beside reacher2d.py and ppo_numpy.py i
     model, history = darc.train("reach", goals, 3_000, cesn=cesn)               # stage 2
     print(darc.score(model.evaluate(goals), "reach"))        # DARC: 22 of the 64
     model.save("reach_darc.npz")      # one file: darc.load_model("reach_darc.npz").evaluate(goals)
-
-The reproduction (both protocols, figures, `python darc.py`) is in experiments/runner/."""
+"""
 import copy
 import hashlib
 import json
@@ -28,8 +28,7 @@ import numpy as np
 import ppo_numpy
 import reacher2d as r2d
 
-# A seed's streams (ppo_numpy.random_stream; PPO's are 0 and 1), so that no two uses share numbers.
-RESERVOIR, AUGMENTATION, GOALS, SEARCH = 2, 3, 4, 5
+RESERVOIR, AUGMENTATION, GOALS, SEARCH = 2, 3, 4, 5   # a seed's streams (random_stream; PPO: 0, 1)
 
 def need(ok, message):
     """Refuse bad input where it enters, with a message that names it."""
@@ -89,12 +88,10 @@ class CESN:
         return self.readout(self.update(c, f))
 
     def closed_loop(self):
-        """A copy for driving the arm: the same weights in float32 and a state of its own. The
-        step is 2.5x as fast (profile.py) and its rounding (1e-7) is far below the arm's own
-        scale; fit() stays float64, where the ridge regression needs the digits."""
+        """A copy to drive the arm: its arrays in float32 (a step 2.5x as fast, its rounding 1e-7
+        of the outputs), its own state; fit() stays float64, where the ridge needs the digits."""
         loop = copy.copy(self)
-        for name in ("W_x", "W_c", "W_f", "W_b", "W_out", "c_center", "c_half", "f_center",
-                     "f_half", "x"):
+        for name in "W_x W_c W_f W_b W_out c_center c_half f_center f_half x".split():
             setattr(loop, name, getattr(self, name).astype(np.float32))
         return loop
 
@@ -170,8 +167,8 @@ ACTIONS = ("context", "offset", "increment")
 ARM_REACH, OFFSET_RANGE = r2d.L1 + r2d.L2, 0.2      # m
 STAY_RADIUS, SUCCESS_RADIUS, COLLISION_PENALTY = 0.005, 0.01, -10.0
 # Each kind's recipe (docs/research.md): the CESN's ridge (0.1 reaches round the obstacle), DARC's
-# and PPO's env and PPO settings (reaching's 2 decisions: Monte Carlo returns, a small initial std);
-# every PPO in float32 (an update 1.3x as fast as in float64: experiments/studies/profile.py).
+# and PPO's env and PPO settings (reaching's 2 decisions: Monte Carlo returns, a small initial std;
+# PPO in float32, an update 1.3x as fast as in float64: experiments/studies/profile.py).
 _REACH_PPO = dict(rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3,
                   lr_critic=1e-3, dtype="float32")
 RECIPES = {
@@ -232,8 +229,7 @@ def task_spec(task):
 
 def task_json(task):
     """A task as JSON-ready data (the obstacle as [centre, radius, sensor]) for task_spec."""
-    spec = task_spec(task)
-    o = spec["obstacle"]
+    spec, o = task_spec(task), task_spec(task)["obstacle"]
     return {**spec, "obstacle": None if o is None else [o.center.tolist(), o.radius, o.sensor]}
 
 def running_reward(task, distance, collision):
@@ -265,8 +261,7 @@ def circle_goals(task="circle"):
     spec = task_spec(task)
     need(kind(spec) == "tracking", "circle_goals needs a tracking task (eta_p, center, radius)")
     theta = -np.pi / 2 + 2 * np.pi * np.arange(1, spec["steps"] + 1) / spec["steps"]
-    circle = np.stack([np.cos(theta), np.sin(theta)], -1)
-    return (np.asarray(spec["center"]) + spec["radius"] * circle)[None]
+    return (spec["center"] + spec["radius"] * np.stack([np.cos(theta), np.sin(theta)], -1))[None]
 
 def training_targets(obstacle=None):
     """Grids in DEMO_REGION: the demonstrated targets (train), those between them (interp)."""
@@ -363,8 +358,7 @@ class TaskEnv:
              f"num_envs must be a positive integer, got {num_envs!r}")
         n = self.num_envs = int(num_envs)
         self.steps, self.k, self.autoreset = self.task["steps"], self.task["k"], bool(autoreset)
-        # Its own float32 copy of the CESN, with a state of its own (evaluating leaves training's).
-        self.cesn = None if cesn is None else cesn.closed_loop()
+        self.cesn = None if cesn is None else cesn.closed_loop()     # float32, its own state
         self.rng = ppo_numpy.random_stream(seed, GOALS)
         self.arms = (arms or r2d.Reacher2DVec)(n, obstacle=self.task["obstacle"])
         box = lambda shape, bound: r2d.Box(np.full(shape, -bound), np.full(shape, bound))
@@ -448,6 +442,9 @@ class TaskEnv:
         parts += [(1.0 - self.t / self.steps)[:, None]] * self.time_left
         return np.hstack(parts)
 
+    def close(self):    # Gymnasium's close(): nothing to release
+        pass
+
     def reset(self, seed=None, options=None):
         """Start every env at options["goal_indices"] (default: drawn). Returns (obs, {})."""
         options = options or {}
@@ -464,9 +461,6 @@ class TaskEnv:
             self.cesn.reset(self.num_envs)
         self._start(np.ones(self.num_envs, bool), g)
         return self._obs(), {}
-
-    def close(self):
-        """Gymnasium's close(): nothing to release."""
 
 # -- Evaluation, beside the PD controller, and stage 2's training ----------------------------
 def zero_action(obs):
@@ -547,7 +541,7 @@ def trained_episodes(agent, episodes, decisions, num_envs):
 
 # -- The search: what held contexts get from a CESN, per goal (no policy) --------------------
 def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, seed=0,
-                    candidates=None, init_std=0.5, env_kw=None, hold=None):
+                    init_std=0.5, env_kw=None, hold=None):
     """The cross-entropy method per goal over `phases` held actions: a yardstick, not a bound."""
     spec = task_spec(task)
     decisions = spec["steps"] // spec["k"]
@@ -557,35 +551,27 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
     need(isinstance(hold, int) and 1 <= hold <= decisions // phases and population >= 2
          and iterations >= 1 and init_std > 0, "need 1 <= hold <= decisions / phases, population "
          ">= 2, iterations >= 1, init_std > 0")
-    if candidates is not None:
-        candidates = np.clip(np.asarray(candidates, float), -1.0, 1.0)
-        need(candidates.shape[1:] == (phases, 2), f"candidates must be (m, {phases}, 2)")
     env_kw, goals = {"action": "offset", **(env_kw or {})}, np.asarray(goals, float)
     n, rng = len(goals), ppo_numpy.random_stream(seed, SEARCH)
     mean, std = np.zeros((n, phases, 2)), np.full((n, phases, 2), float(init_std))
     if env_kw["action"] == "context":            # the CESN alone is a = target / ARM_REACH
         need(goals.ndim == 2, "the search with action='context' needs static goals (n, 2)")
         mean[:] = goals[:, None] / ARM_REACH
-    best_plan, best_score, rollouts = mean.copy(), np.full(n, np.inf), 0
+    best_plan, best_score, m = mean.copy(), np.full(n, np.inf), population
     def play(plans):                             # a policy playing each episode's plan
         held = np.repeat(plans, hold, axis=1)
         steps = iter(np.concatenate([held, np.zeros((len(plans), decisions - phases * hold, 2))],
                                     axis=1).transpose(1, 0, 2))
         return lambda obs: next(steps)
     for it in range(iterations):
-        if it == 0 and candidates is not None:
-            plans = np.repeat(candidates[None], n, axis=0)            # (n, m, phases, 2)
-        else:
-            noise = rng.standard_normal((n, population, phases, 2))
-            noise[:, 0] = 0.0     # the mean itself (at first, the CESN alone) stays a candidate
-            plans = np.clip(mean[:, None] + std[:, None] * noise, -1.0, 1.0)
-        m = plans.shape[1]
+        noise = rng.standard_normal((n, population, phases, 2))
+        noise[:, 0] = 0.0     # the mean itself (at first, the CESN alone) stays a candidate
+        plans = np.clip(mean[:, None] + std[:, None] * noise, -1.0, 1.0)     # (n, m, phases, 2)
         out = evaluate(play(plans.reshape(n * m, phases, 2)), spec, np.repeat(goals, m, axis=0),
                        cesn=cesn, env_kw=env_kw)
         miss = (radial_errors(out["paths"], spec).mean(1) if kind(spec) == "tracking"
                 else out["final_distance"])
         total = (miss + 1.0 * out["collision_steps"]).reshape(n, m)
-        rollouts += m
         order = np.argsort(total, axis=1)
         i = order[:, 0]
         better = total[np.arange(n), i] < best_score
@@ -593,7 +579,7 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
         elite = np.take_along_axis(plans, order[:, :max(2, m // 4), None, None], axis=1)
         mean, std = elite.mean(axis=1), elite.std(axis=1) + 0.02    # a floor keeps it searching
     result = evaluate(play(best_plan), spec, goals, cesn=cesn, env_kw=env_kw)
-    return {**result, "plan": best_plan, "rollouts": rollouts}
+    return {**result, "plan": best_plan, "rollouts": population * iterations}
 
 # -- The model file: a trained model with its task, options and CESN, in one .npz ------------
 class Model:
@@ -660,5 +646,5 @@ def cesn_from_arrays(data, source):
     return cesn
 
 if __name__ == "__main__":     # python darc.py: the reproduction (experiments/runner/reproduce.py)
-    from experiments.runner import reproduce
+    from experiments.runner import reproduce   # copied alone, darc.py is a module: import darc
     reproduce.main()

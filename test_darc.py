@@ -1293,17 +1293,32 @@ def test_circle_goals_follow_the_circle_and_target_sets_are_sound():
     assert np.all(np.linalg.norm(sets["train"] - obstacle.center, axis=1) > obstacle.radius)
 
 
-def test_search_with_a_grid_of_one_phase_returns_the_grids_best():
+def test_search_returns_each_goals_best_candidate_and_never_loses_to_the_cesn_alone(
+        monkeypatch):
     cesn = darc.fit_task_cesn("reach", n_reservoir=60)
     goals = darc.target_sets("reach")["test"][:6]
-    grid = np.stack(np.meshgrid(np.linspace(-1, 1, 5), np.linspace(-1, 1, 5)), -1).reshape(-1, 1, 2)
-    found = darc.search_contexts("reach", goals, cesn, phases=1, iterations=1, candidates=grid)
-    by_hand = np.stack([darc.evaluate(lambda obs, a=a: np.tile(a, (len(goals), 1)), "reach",
-                                      goals, cesn=cesn, env_kw=dict(action="offset"))
-                        ["final_distance"] for a in grid[:, 0]])
-    assert np.array_equal(found["plan"][:, 0], grid[np.argmin(by_hand, axis=0), 0])
-    assert np.allclose(found["final_distance"], by_hand.min(axis=0), atol=1e-9)
-    assert found["rollouts"] == len(grid)
+    # Every candidate the search plays, with its outcome (evaluate's calls, recorded).
+    played, evaluate = [], darc.evaluate
+    def spy(policy, task, goals_, **kw):
+        actions = []
+        out = evaluate(lambda obs: actions.append(policy(obs)) or actions[-1], task, goals_, **kw)
+        played.append((np.stack(actions, 1), out["final_distance"]))
+        return out
+    monkeypatch.setattr(darc, "evaluate", spy)
+    found = darc.search_contexts("reach", goals, cesn, phases=1, population=8, iterations=2)
+    monkeypatch.undo()
+    plans = np.concatenate([p.reshape(6, -1, 2, 2) for p, _ in played[:-1]], axis=1)
+    misses = np.concatenate([d.reshape(6, -1) for _, d in played[:-1]], axis=1)
+    best = np.argmin(misses, axis=1)
+    assert found["rollouts"] == 16 and plans.shape == (6, 16, 2, 2)
+    assert np.array_equal(found["plan"][:, 0], plans[np.arange(6), best, 0])
+    # replayed alone, in a batch of 6, not 48: the float32 closed loop's rounding differs
+    assert np.allclose(found["final_distance"], misses.min(axis=1), rtol=0, atol=1e-5)
+    # its noise is its own stream, not the test or held-out targets' (default_rng(0) and (1))
+    for seed in (0, 1):
+        first = played[0][0].reshape(6, 8, 2, 2)[:, 1:, 0] / 0.5       # init_std 0.5, mean 0
+        drawn = np.random.default_rng(seed).standard_normal((6, 8, 1, 2))[:, 1:, 0]
+        assert not np.allclose(np.clip(first, -2, 2), np.clip(drawn, -2, 2))
     more = darc.search_contexts("reach", goals, cesn, phases=2, population=8, iterations=3)
     alone = darc.evaluate(darc.zero_action, "reach", goals, cesn=cesn)["final_distance"]
     # a = 0 (the CESN alone) is a candidate of the first iteration: the search never loses to it
@@ -1319,7 +1334,7 @@ def test_search_with_a_grid_of_one_phase_returns_the_grids_best():
                                env_kw=dict(action="context"))
     assert np.all(box["final_distance"] <= alone + 1e-9)
     for bad in (dict(phases=3), dict(phases=0), dict(population=1), dict(iterations=0),
-                dict(phases=1, candidates=np.zeros((4, 2, 2))), dict(phases=2, hold=2)):
+                dict(phases=2, hold=2)):
         with pytest.raises(ValueError):
             darc.search_contexts("reach", goals, cesn, **bad)
 

@@ -49,6 +49,9 @@ MUTATIONS = {   # name: (the file, the text in it, what it becomes)
         PPO, "        v, c_cache = self.critic.forward(obs)\n",
         "        v, c_cache = self.critic.forward(obs)\n        if self.returns == "
         "'normalized_mc':\n            adv = ret - v[:, 0]\n"),
+    "the search's noise from the targets' stream (default_rng(seed))": (
+        "darc.py", "n, rng = len(goals), ppo_numpy.random_stream(seed, SEARCH)",
+        "n, rng = len(goals), np.random.default_rng(seed)"),
     "the paper's std schedule frozen at the full budget": (
         "experiments/runner/reproduce.py",
         'ppo_kw = {**ppo_kw, **scaled_std(m.pop("std_from"), decisions)}',
