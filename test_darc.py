@@ -1,7 +1,8 @@
 """Tests for darc-numpy: `python test_darc.py` (45-70 s on a 2-core AMD EPYC); `python
 test_darc.py --slow` adds the end-to-end runs (the command line, both protocols, the notebook,
 the committed reaching run repeated bit for bit; 8-11 min in all). `pytest test_darc.py` works
-too (DARC_SLOW_TESTS=1 for the slow ones)."""
+too (DARC_SLOW_TESTS=1 for the slow ones). The tests follow the code's layers, a section each:
+the arm, the learner, the CESN and the tasks, TaskEnv and training, the runner, the documents."""
 import os
 
 # One BLAS thread: the tests' matrices are small, and a thread per core in every process
@@ -38,7 +39,7 @@ OBSTACLE = r2d.Obstacle((0.15, 0.05), 0.02)
 
 
 # ---------------------------------------------------------------------------------------
-# reacher2d.py
+# The arm: reacher2d.py (physics, kinematics, the PD controller, the vector env)
 # ---------------------------------------------------------------------------------------
 def rk4_reference(env, q0, qdot0, actions, fine=200):
     """Integrate the analytic 2-link equations of motion M(q) qdd + C(q, qd) = Q with a fine
@@ -391,7 +392,7 @@ def test_reacher2d_works_copied_alone():
 
 
 # ---------------------------------------------------------------------------------------
-# ppo_numpy.py
+# The learner: ppo_numpy.py (gradients, the loss, GAE and returns, Adam, learn, files)
 # ---------------------------------------------------------------------------------------
 def numerical_grad(f, x, eps=1e-6):
     """Central finite differences of the scalar f() with respect to the array x (in place)."""
@@ -626,24 +627,6 @@ def test_one_step_by_hand_is_updates_step_and_gradients_are_copies():
     assert np.isclose(clipped, 0.1 * norm / (norm + 1e-6))   # clipped in place, torch's 1e-6
 
 
-def test_the_paper_protocols_std_falls_from_its_initial_std_over_each_run():
-    # The schedule is a rule the runner resolves after the budget: the quick run's std falls
-    # over the quick run, the full run's over the full run.
-    from experiments.runner.protocols import PAPER_STD
-    for task, quick in ((t, q) for t in PROTOCOLS["paper"] for q in (False, True)):
-        spec = reproduce.run_settings("paper", task, quick=quick)
-        for model in ("darc", "ppo"):
-            steps, k = darc.TASKS[task]["steps"], darc.TASKS[task]["k"]
-            decisions = spec[model]["episodes"] * steps // k
-            agent = ppo.PPO(4, 2, **spec[model]["ppo_kw"])
-            stds = []
-            for steps in (0, decisions // 2, decisions - 1):   # the last: its last rollout's
-                agent.total_steps = steps
-                stds.append(agent.current_std())
-            assert stds[0] == PAPER_STD > stds[1] > stds[2], (task, model)
-            assert np.isclose(stds[2], PAPER_STD / 6, atol=1e-6), (task, model)
-
-
 def test_rewards_to_go_and_normalised_monte_carlo_returns_by_hand():
     from experiments.studies.sweep_stage2 import SpinningUpPPO    # Spinning Up's rewards-to-go
     rng = np.random.default_rng(4)
@@ -671,45 +654,6 @@ def test_rewards_to_go_and_normalised_monte_carlo_returns_by_hand():
     plain[:, 1] -= gamma ** np.arange(T, 0, -1) * boot[1]
     assert np.allclose(ret, (plain - plain.mean()) / plain.std(ddof=1), atol=1e-6)
     assert np.allclose(adv, ret - val)
-
-
-# ours' PPO settings (reaching DARC's, the obstacle task's, the circle's and PPO at k = 1) on
-# short runs, as the code of the committed `python darc.py` run trains them (pinned numeric
-# paths): updates, the sums of the actor's, the critic's and the log std's parameters, and the
-# sum of the mean returns.
-OURS_TRAINING = {
-    "short": [3, 5.377777302068548, -21.26275434657449, -3.119224555950945, -19.423783963018447],
-    "long": [4, 5.198639223908741, -17.457510962391474, -4.015397614265726, -84.74043971992137],
-    "track": [3, 5.5911347632052175, -18.02236186255557, -6.0076983775481985, -19.12527486494684],
-    "k1": [3, 5.696653808164309, -17.78405783019806, -1.0049359109735616, 0]}
-OURS_SCRIPT = """
-import json, darc
-from experiments.runner.protocols import PROTOCOLS
-ours, cesn, out = PROTOCOLS["ours"], darc.fit_task_cesn("reach", n_reservoir=60), {}
-recipe = lambda kind: darc.RECIPES[kind]["darc"]["ppo_kw"]
-for name, task, episodes, ppo_kw in (
-        ("short", "reach", 400, recipe("reaching")),
-        ("long", "obstacle", 60, recipe("obstacle")),
-        ("track", "reach", 400, recipe("tracking")),
-        ("k1", dict(darc.TASKS["reach"], k=1), 20, ours["reach"]["ppo_k1"]["ppo_kw"])):
-    agent, history = darc.train(task, darc.target_sets(task)["test"][:8], episodes,
-                                cesn=None if name == "k1" else cesn,
-                                num_envs=16, log_every=0, ppo_kw={**ppo_kw, "rollout_steps": 256},
-                                env_kw={} if name == "k1" else dict(action="context"))
-    agent = agent.agent      # the PPO inside the trained darc.Model
-    out[name] = [len(history), float(agent.actor.params.sum()), float(agent.critic.params.sum()),
-                 float(agent.log_std.sum()),
-                 sum(h["mean_return"] for h in history if h["mean_return"] == h["mean_return"])]
-print(json.dumps(out))
-"""
-
-
-@pytest.mark.skipif(not PINS_APPLY, reason="the pinned paths need an x86-64 CPU with AVX2")
-def test_ours_ppo_settings_train_bit_for_bit_as_committed():
-    run = subprocess.run([sys.executable, "-c", OURS_SCRIPT], cwd=HERE, capture_output=True,
-                         text=True, timeout=120, env={**os.environ, **reproduce.NUMERIC_PINS})
-    assert run.returncode == 0, run.stderr[-2000:]
-    assert json.loads(run.stdout.splitlines()[-1]) == OURS_TRAINING   # after train's notes
 
 
 def test_adam_minimises_a_quadratic_and_clipping_bounds_the_norm():
@@ -1044,7 +988,7 @@ def test_ppo_numpy_works_copied_alone():
 
 
 # ---------------------------------------------------------------------------------------
-# darc.py
+# The CESN and the tasks: darc.py's stage 1, the tasks' fields, rewards and goal sets
 # ---------------------------------------------------------------------------------------
 def _sine_demos(freqs, steps=60):
     """Context-conditioned signals: y(t) = sin(2 pi f t / steps) with the frequency f as context."""
@@ -1157,6 +1101,183 @@ def test_one_seed_gives_each_use_its_own_random_stream(monkeypatch):
     assert not np.any(np.isin(noise, real(5, 0).uniform(-1, 1, 400)))     # nor PPO's weights
 
 
+def test_collision_penalty_and_circle_terminal_reward_by_hand():
+    # Torque baseline (no CESN) swinging the arm through the obstacle: -10 per step in collision.
+    task = darc.TASKS["obstacle"]
+    goal = np.array([[0.17, 0.09]])
+    env = darc.TaskEnv("obstacle", goal, num_envs=1, autoreset=False)
+    env.reset(options={"goal_indices": [0]})
+    arm = r2d.Reacher2DVec(1, obstacle=task["obstacle"])
+    arm.reset(options={"target": goal[0]})
+    hits = 0
+    for _ in range(4):
+        _, r, _, _, info = env.step(np.array([[1.0, -0.3]]))
+        by_hand, decision_hits = 0.0, 0
+        for _ in range(5):
+            arm.step(np.array([[1.0, -0.3]]))
+            d, hit = np.linalg.norm(arm.fingertip[0] - goal[0]), arm.in_collision()[0]
+            by_hand += -0.5 * d + 1.0 * (d < 0.005) - 10.0 * hit
+            decision_hits += hit
+        assert np.isclose(r[0], by_hand) and info["collision_steps"][0] == decision_hits
+        hits += decision_hits
+    assert hits > 0
+    # Circle: the terminal reward of the last decision is c - eta * (mean distance to the target).
+    goals = darc.circle_goals()
+    env = darc.TaskEnv("circle", goals, num_envs=1, autoreset=False)
+    env.reset(options={"goal_indices": [0]})
+    distances, total = [], 0.0
+    for _ in range(60):
+        _, r, done, _, info = env.step(np.array([[0.0, 0.0]]))
+        tips = info["tips"][:, 0]
+        t0 = len(distances)
+        distances.extend(np.linalg.norm(tips - goals[0, t0:t0 + 5], axis=1))
+        total += r[0]
+    assert done[0]
+    d = np.array(distances)
+    running = np.sum(-0.01 * d + 0.01 * (d < 0.005) - 10.0 * 0)
+    assert np.isclose(total, running + 10.0 - 100.0 * d.mean())
+
+
+def test_circle_goals_follow_the_circle_and_target_sets_are_sound():
+    g = darc.circle_goals()[0]
+    assert g.shape == (300, 2)
+    assert np.allclose(np.linalg.norm(g - [0.0, 0.11], axis=1), 0.07)
+    step = np.diff(np.unwrap(np.arctan2(g[:, 1] - 0.11, g[:, 0])))
+    assert np.allclose(step, 2 * np.pi / 300) and np.allclose(g[-1], [0.0, 0.04])
+    for task in ("reach", "obstacle"):
+        sets = darc.target_sets(task)
+        n = {k: len(v) for k, v in sets.items()}
+        assert n["test"] == n["heldout"] == 64 and n["train"] == (50 if task == "reach" else 80)
+        assert not darc.in_region(sets["test"]).any() and not darc.in_region(sets["heldout"]).any()
+        assert darc.in_region(sets["train"]).all()
+        assert np.min(np.linalg.norm(sets["test"][:, None] - sets["heldout"][None], axis=2)) > 0
+        pd = darc.evaluate_pd(task, sets["test"])
+        assert np.all(pd["final_distance"] < 0.01) and pd["collision_steps"].sum() == 0
+    obstacle = darc.TASKS["obstacle"]["obstacle"]
+    assert np.all(np.linalg.norm(sets["train"] - obstacle.center, axis=1) > obstacle.radius)
+
+
+def test_a_task_dict_with_changed_fields_is_obeyed_everywhere():
+    # A circle of another centre and radius is scored by its own circle, not the paper's.
+    mine = dict(darc.TASKS["circle"], center=(-0.02, 0.12), radius=0.05, steps=100, k=10)
+    goals = darc.circle_goals(mine)
+    assert goals.shape == (1, 100, 2) and np.array_equal(darc.target_sets(mine)["test"], goals)
+    assert np.allclose(np.linalg.norm(goals[0] - [-0.02, 0.12], axis=1), 0.05)
+    outward = (goals[0] - [-0.02, 0.12]) * 1.2 + [-0.02, 0.12]     # 1 cm outside, every step
+    path = np.vstack([[0.11, -0.1], outward])[None]
+    assert darc.tracking_error({"paths": path}, mine) == pytest.approx(0.01, abs=1e-12)
+    assert darc.tracking_error({"paths": path}, dict(mine, radius=0.06)) < 1e-12
+    with pytest.raises(ValueError, match="paths must have shape"):
+        darc.radial_errors(path[:, :50], mine)
+    with pytest.raises(ValueError, match="tracking task"):
+        darc.tracking_error({"paths": path}, "reach")
+    # Steps, k and the rewards of the dict reach TaskEnv, evaluate and train; the PD and the
+    # search take it too.
+    cesn = darc.fit_task_cesn(dict(darc.TASKS["reach"], demo_steps=20), n_reservoir=30)
+    short = dict(darc.TASKS["reach"], steps=20, k=10)
+    doubled = dict(short, alpha_d=-2.0, beta_s=4.0, bonus=200.0, gamma_L=200.0)
+    goal = darc.target_sets("reach")["test"][:3]
+    rewards = []
+    for task in (short, doubled):
+        env = darc.TaskEnv(task, goal, num_envs=3, cesn=cesn, autoreset=False)
+        env.reset(options={"goal_indices": np.arange(3)})
+        rewards.append(sum(env.step(np.zeros((3, 2)))[1] for _ in range(2)))
+        assert env.t.tolist() == [20, 20, 20]           # two decisions of 10
+    assert np.allclose(rewards[1], 2 * rewards[0]) and np.any(rewards[0] != 0)
+    assert darc.evaluate(darc.zero_action, short, goal, cesn=cesn)["paths"].shape == (3, 21, 2)
+    assert darc.evaluate_pd(short, goal)["paths"].shape == (3, 21, 2)
+    found = darc.search_contexts(short, goal, cesn, phases=2, population=2, iterations=1)
+    assert found["contexts"].shape == (3, 20, 2)
+    model, history = darc.train(short, goal, 8, cesn=cesn, num_envs=4, log_every=0,
+                                ppo_kw=dict(rollout_steps=8))
+    assert model.task["k"] == 10 and model.task["steps"] == 20 and history[-1]["episodes"] == 8
+    # An obstacle and a sector of the dict decide the targets and the collisions.
+    blocked = dict(darc.TASKS["reach"], obstacle=((0.0, 0.12), 0.03), sector=(60.0, 120.0))
+    sets = darc.target_sets(blocked)
+    angles = np.degrees(np.arctan2(sets["test"][:, 1], sets["test"][:, 0]))
+    assert np.all((60 <= angles) & (angles <= 120))
+    assert np.all(darc.clears(sets["test"], darc.task_spec(blocked)["obstacle"], 0.005))
+    swing = darc.evaluate(lambda obs: np.tile([1.0, 0.0], (len(obs), 1)), blocked, goal)
+    free = darc.evaluate(lambda obs: np.tile([1.0, 0.0], (len(obs), 1)), "reach", goal)
+    assert swing["collision_steps"].sum() > 0 == free["collision_steps"].sum()
+
+
+def test_a_task_with_a_missing_unknown_or_bad_field_is_refused_by_name():
+    circle = darc.TASKS["circle"]
+    for bad, match in (("reech", "unknown task 'reech': the tasks are reach, obstacle, circle"),
+                       (3, "a task is a name"),
+                       ({k: v for k, v in circle.items() if k != "radius"}, "missing radius"),
+                       (dict(circle, colour="red"), "unknown colour"),
+                       (dict(circle, center=(0.0, 0.1, 0.2)), "'center' must be two finite"),
+                       (dict(circle, radius=-0.05), "'radius' must be a finite number > 0"),
+                       (dict(circle, radius=float("nan")), "'radius' must be a finite"),
+                       (dict(circle, k=7), "'k' \\(7\\) must divide 'steps' \\(300\\)"),
+                       (dict(circle, steps=2.5), "'steps' must be a positive integer"),
+                       (dict(circle, k=5.0), "'k' must be a positive integer, got 5.0"),
+                       (dict(circle, center=None), "'center' must be two finite numbers"),
+                       (dict(circle, gamma_L=1.0), "'gamma_L' must be None in a tracking"),
+                       (dict(circle, obstacle=(0.1, 0.1)), "'obstacle' must be a reacher2d"),
+                       (dict(circle, center="ab"), "'center' must be two finite"),
+                       (dict(darc.TASKS["reach"], sector=(150.0, -45.0)), "low < high")):
+        with pytest.raises(ValueError, match=match):
+            darc.task_spec(bad)
+        with pytest.raises(ValueError, match=match):
+            darc.target_sets(bad)
+    with pytest.raises(ValueError, match="too few demonstration targets"):
+        darc.target_sets(dict(darc.TASKS["obstacle"], obstacle=((0.1, 0.06), 0.05)))
+    for call in (lambda: darc.TaskEnv("reech", np.zeros((1, 2))),
+                 lambda: darc.evaluate_pd("reech", np.zeros((1, 2))),
+                 lambda: darc.fit_task_cesn("reech"),
+                 lambda: darc.circle_goals("reach")):
+        with pytest.raises(ValueError):
+            call()
+    assert darc.task_spec(dict(circle, obstacle=((0.15, 0.05), 0.02))) == darc.task_spec(circle)
+
+
+# ---------------------------------------------------------------------------------------
+# TaskEnv, evaluation, training, the search and the model file
+# ---------------------------------------------------------------------------------------
+# ours' PPO settings (reaching DARC's, the obstacle task's, the circle's and PPO at k = 1) on
+# short runs, as the code of the committed `python darc.py` run trains them (pinned numeric
+# paths): updates, the sums of the actor's, the critic's and the log std's parameters, and the
+# sum of the mean returns.
+OURS_TRAINING = {
+    "short": [3, 5.377777302068548, -21.26275434657449, -3.119224555950945, -19.423783963018447],
+    "long": [4, 5.198639223908741, -17.457510962391474, -4.015397614265726, -84.74043971992137],
+    "track": [3, 5.5911347632052175, -18.02236186255557, -6.0076983775481985, -19.12527486494684],
+    "k1": [3, 5.696653808164309, -17.78405783019806, -1.0049359109735616, 0]}
+
+
+OURS_SCRIPT = """
+import json, darc
+from experiments.runner.protocols import PROTOCOLS
+ours, cesn, out = PROTOCOLS["ours"], darc.fit_task_cesn("reach", n_reservoir=60), {}
+recipe = lambda kind: darc.RECIPES[kind]["darc"]["ppo_kw"]
+for name, task, episodes, ppo_kw in (
+        ("short", "reach", 400, recipe("reaching")),
+        ("long", "obstacle", 60, recipe("obstacle")),
+        ("track", "reach", 400, recipe("tracking")),
+        ("k1", dict(darc.TASKS["reach"], k=1), 20, ours["reach"]["ppo_k1"]["ppo_kw"])):
+    agent, history = darc.train(task, darc.target_sets(task)["test"][:8], episodes,
+                                cesn=None if name == "k1" else cesn,
+                                num_envs=16, log_every=0, ppo_kw={**ppo_kw, "rollout_steps": 256},
+                                env_kw={} if name == "k1" else dict(action="context"))
+    agent = agent.agent      # the PPO inside the trained darc.Model
+    out[name] = [len(history), float(agent.actor.params.sum()), float(agent.critic.params.sum()),
+                 float(agent.log_std.sum()),
+                 sum(h["mean_return"] for h in history if h["mean_return"] == h["mean_return"])]
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.skipif(not PINS_APPLY, reason="the pinned paths need an x86-64 CPU with AVX2")
+def test_ours_ppo_settings_train_bit_for_bit_as_committed():
+    run = subprocess.run([sys.executable, "-c", OURS_SCRIPT], cwd=HERE, capture_output=True,
+                         text=True, timeout=120, env={**os.environ, **reproduce.NUMERIC_PINS})
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert json.loads(run.stdout.splitlines()[-1]) == OURS_TRAINING   # after train's notes
+
+
 def test_task_env_actions_give_the_hand_computed_contexts_and_rewards():
     demos = r2d.collect_demonstrations([(0.12, 0.05), (0.1, 0.1)], 50)
     cesn = darc.CESN(2, 4, 4, n_reservoir=50, seed=0).fit(demos, augment="paper")
@@ -1235,62 +1356,6 @@ def test_context_action_of_the_target_is_the_cesn_alone_and_bad_options_raise():
             darc.TaskEnv("reach", goals, cesn=cesn, **bad)
     with pytest.raises(ValueError, match="None without one"):
         darc.TaskEnv("reach", goals, action="offset")     # the torque baseline has no context
-
-
-def test_collision_penalty_and_circle_terminal_reward_by_hand():
-    # Torque baseline (no CESN) swinging the arm through the obstacle: -10 per step in collision.
-    task = darc.TASKS["obstacle"]
-    goal = np.array([[0.17, 0.09]])
-    env = darc.TaskEnv("obstacle", goal, num_envs=1, autoreset=False)
-    env.reset(options={"goal_indices": [0]})
-    arm = r2d.Reacher2DVec(1, obstacle=task["obstacle"])
-    arm.reset(options={"target": goal[0]})
-    hits = 0
-    for _ in range(4):
-        _, r, _, _, info = env.step(np.array([[1.0, -0.3]]))
-        by_hand, decision_hits = 0.0, 0
-        for _ in range(5):
-            arm.step(np.array([[1.0, -0.3]]))
-            d, hit = np.linalg.norm(arm.fingertip[0] - goal[0]), arm.in_collision()[0]
-            by_hand += -0.5 * d + 1.0 * (d < 0.005) - 10.0 * hit
-            decision_hits += hit
-        assert np.isclose(r[0], by_hand) and info["collision_steps"][0] == decision_hits
-        hits += decision_hits
-    assert hits > 0
-    # Circle: the terminal reward of the last decision is c - eta * (mean distance to the target).
-    goals = darc.circle_goals()
-    env = darc.TaskEnv("circle", goals, num_envs=1, autoreset=False)
-    env.reset(options={"goal_indices": [0]})
-    distances, total = [], 0.0
-    for _ in range(60):
-        _, r, done, _, info = env.step(np.array([[0.0, 0.0]]))
-        tips = info["tips"][:, 0]
-        t0 = len(distances)
-        distances.extend(np.linalg.norm(tips - goals[0, t0:t0 + 5], axis=1))
-        total += r[0]
-    assert done[0]
-    d = np.array(distances)
-    running = np.sum(-0.01 * d + 0.01 * (d < 0.005) - 10.0 * 0)
-    assert np.isclose(total, running + 10.0 - 100.0 * d.mean())
-
-
-def test_circle_goals_follow_the_circle_and_target_sets_are_sound():
-    g = darc.circle_goals()[0]
-    assert g.shape == (300, 2)
-    assert np.allclose(np.linalg.norm(g - [0.0, 0.11], axis=1), 0.07)
-    step = np.diff(np.unwrap(np.arctan2(g[:, 1] - 0.11, g[:, 0])))
-    assert np.allclose(step, 2 * np.pi / 300) and np.allclose(g[-1], [0.0, 0.04])
-    for task in ("reach", "obstacle"):
-        sets = darc.target_sets(task)
-        n = {k: len(v) for k, v in sets.items()}
-        assert n["test"] == n["heldout"] == 64 and n["train"] == (50 if task == "reach" else 80)
-        assert not darc.in_region(sets["test"]).any() and not darc.in_region(sets["heldout"]).any()
-        assert darc.in_region(sets["train"]).all()
-        assert np.min(np.linalg.norm(sets["test"][:, None] - sets["heldout"][None], axis=2)) > 0
-        pd = darc.evaluate_pd(task, sets["test"])
-        assert np.all(pd["final_distance"] < 0.01) and pd["collision_steps"].sum() == 0
-    obstacle = darc.TASKS["obstacle"]["obstacle"]
-    assert np.all(np.linalg.norm(sets["train"] - obstacle.center, axis=1) > obstacle.radius)
 
 
 def test_search_returns_each_goals_best_candidate_and_never_loses_to_the_cesn_alone(
@@ -1387,83 +1452,6 @@ def test_focus_draws_unsolved_goals_more_and_tracks_success():
     for bad in (-0.1, 1.0):
         with pytest.raises(ValueError, match="focus"):
             darc.TaskEnv("reach", goals, focus=bad)
-
-
-def test_a_task_dict_with_changed_fields_is_obeyed_everywhere():
-    # A circle of another centre and radius is scored by its own circle, not the paper's.
-    mine = dict(darc.TASKS["circle"], center=(-0.02, 0.12), radius=0.05, steps=100, k=10)
-    goals = darc.circle_goals(mine)
-    assert goals.shape == (1, 100, 2) and np.array_equal(darc.target_sets(mine)["test"], goals)
-    assert np.allclose(np.linalg.norm(goals[0] - [-0.02, 0.12], axis=1), 0.05)
-    outward = (goals[0] - [-0.02, 0.12]) * 1.2 + [-0.02, 0.12]     # 1 cm outside, every step
-    path = np.vstack([[0.11, -0.1], outward])[None]
-    assert darc.tracking_error({"paths": path}, mine) == pytest.approx(0.01, abs=1e-12)
-    assert darc.tracking_error({"paths": path}, dict(mine, radius=0.06)) < 1e-12
-    with pytest.raises(ValueError, match="paths must have shape"):
-        darc.radial_errors(path[:, :50], mine)
-    with pytest.raises(ValueError, match="tracking task"):
-        darc.tracking_error({"paths": path}, "reach")
-    # Steps, k and the rewards of the dict reach TaskEnv, evaluate and train; the PD and the
-    # search take it too.
-    cesn = darc.fit_task_cesn(dict(darc.TASKS["reach"], demo_steps=20), n_reservoir=30)
-    short = dict(darc.TASKS["reach"], steps=20, k=10)
-    doubled = dict(short, alpha_d=-2.0, beta_s=4.0, bonus=200.0, gamma_L=200.0)
-    goal = darc.target_sets("reach")["test"][:3]
-    rewards = []
-    for task in (short, doubled):
-        env = darc.TaskEnv(task, goal, num_envs=3, cesn=cesn, autoreset=False)
-        env.reset(options={"goal_indices": np.arange(3)})
-        rewards.append(sum(env.step(np.zeros((3, 2)))[1] for _ in range(2)))
-        assert env.t.tolist() == [20, 20, 20]           # two decisions of 10
-    assert np.allclose(rewards[1], 2 * rewards[0]) and np.any(rewards[0] != 0)
-    assert darc.evaluate(darc.zero_action, short, goal, cesn=cesn)["paths"].shape == (3, 21, 2)
-    assert darc.evaluate_pd(short, goal)["paths"].shape == (3, 21, 2)
-    found = darc.search_contexts(short, goal, cesn, phases=2, population=2, iterations=1)
-    assert found["contexts"].shape == (3, 20, 2)
-    model, history = darc.train(short, goal, 8, cesn=cesn, num_envs=4, log_every=0,
-                                ppo_kw=dict(rollout_steps=8))
-    assert model.task["k"] == 10 and model.task["steps"] == 20 and history[-1]["episodes"] == 8
-    # An obstacle and a sector of the dict decide the targets and the collisions.
-    blocked = dict(darc.TASKS["reach"], obstacle=((0.0, 0.12), 0.03), sector=(60.0, 120.0))
-    sets = darc.target_sets(blocked)
-    angles = np.degrees(np.arctan2(sets["test"][:, 1], sets["test"][:, 0]))
-    assert np.all((60 <= angles) & (angles <= 120))
-    assert np.all(darc.clears(sets["test"], darc.task_spec(blocked)["obstacle"], 0.005))
-    swing = darc.evaluate(lambda obs: np.tile([1.0, 0.0], (len(obs), 1)), blocked, goal)
-    free = darc.evaluate(lambda obs: np.tile([1.0, 0.0], (len(obs), 1)), "reach", goal)
-    assert swing["collision_steps"].sum() > 0 == free["collision_steps"].sum()
-
-
-def test_a_task_with_a_missing_unknown_or_bad_field_is_refused_by_name():
-    circle = darc.TASKS["circle"]
-    for bad, match in (("reech", "unknown task 'reech': the tasks are reach, obstacle, circle"),
-                       (3, "a task is a name"),
-                       ({k: v for k, v in circle.items() if k != "radius"}, "missing radius"),
-                       (dict(circle, colour="red"), "unknown colour"),
-                       (dict(circle, center=(0.0, 0.1, 0.2)), "'center' must be two finite"),
-                       (dict(circle, radius=-0.05), "'radius' must be a finite number > 0"),
-                       (dict(circle, radius=float("nan")), "'radius' must be a finite"),
-                       (dict(circle, k=7), "'k' \\(7\\) must divide 'steps' \\(300\\)"),
-                       (dict(circle, steps=2.5), "'steps' must be a positive integer"),
-                       (dict(circle, k=5.0), "'k' must be a positive integer, got 5.0"),
-                       (dict(circle, center=None), "'center' must be two finite numbers"),
-                       (dict(circle, gamma_L=1.0), "'gamma_L' must be None in a tracking"),
-                       (dict(circle, obstacle=(0.1, 0.1)), "'obstacle' must be a reacher2d"),
-                       (dict(circle, center="ab"), "'center' must be two finite"),
-                       (dict(darc.TASKS["reach"], sector=(150.0, -45.0)), "low < high")):
-        with pytest.raises(ValueError, match=match):
-            darc.task_spec(bad)
-        with pytest.raises(ValueError, match=match):
-            darc.target_sets(bad)
-    with pytest.raises(ValueError, match="too few demonstration targets"):
-        darc.target_sets(dict(darc.TASKS["obstacle"], obstacle=((0.1, 0.06), 0.05)))
-    for call in (lambda: darc.TaskEnv("reech", np.zeros((1, 2))),
-                 lambda: darc.evaluate_pd("reech", np.zeros((1, 2))),
-                 lambda: darc.fit_task_cesn("reech"),
-                 lambda: darc.circle_goals("reach")):
-        with pytest.raises(ValueError):
-            call()
-    assert darc.task_spec(dict(circle, obstacle=((0.15, 0.05), 0.02))) == darc.task_spec(circle)
 
 
 def test_task_env_has_gymnasiums_spaces_reset_and_step():
@@ -1565,27 +1553,6 @@ def test_truncated_or_foreign_files_are_refused_clearly(tmp_path):
         darc.CESN.load(tmp_path / "other.npz")
 
 
-def test_a_run_into_the_committed_results_is_refused_before_it_trains(capsys):
-    before = {p: os.path.getmtime(os.path.join(HERE, p))
-              for p in ("results/summary.json", "results/paper/summary.json")}
-    # The command as a newcomer types it, in a fresh process: refused, with no traceback.
-    run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", "--models", "cesn",
-                          "--out", "results"], cwd=HERE, capture_output=True, text=True,
-                         timeout=120)
-    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr[-2000:]
-    assert "committed" in run.stderr and "--overwrite" in run.stderr
-    for out, extra in (("results/", ["--overwrite"]), (os.path.join("results", "paper"), [])):
-        with pytest.raises(SystemExit) as stop:
-            reproduce.main(["reach", "--quick", "--models", "cesn", "--out", out, *extra])
-        assert stop.value.code == 2 and "committed" in capsys.readouterr().err
-    assert before == {p: os.path.getmtime(os.path.join(HERE, p)) for p in before}
-    with pytest.raises(ValueError, match="committed"):
-        reproduce.check_out(os.path.join(HERE, "results"), "ours", full=True, overwrite=False)
-    with pytest.raises(ValueError, match="committed"):   # the paper protocol's run is not ours'
-        reproduce.check_out(os.path.join(HERE, "results"), "paper", full=True, overwrite=True)
-    reproduce.check_out(os.path.join(HERE, "results"), "ours", full=True, overwrite=True)
-
-
 def test_the_docstring_example_runs_in_a_folder_of_the_three_files_and_prints_its_numbers(
         tmp_path):
     import re
@@ -1629,6 +1596,114 @@ def test_darc_works_copied_with_the_arm_and_the_ppo_alone(tmp_path):
     here = subprocess.run([sys.executable, "-c", code], cwd=HERE, capture_output=True,
                           text=True, timeout=120)
     assert run.stdout == here.stdout and run.stdout.split()[-1] == "2"     # 2 updates
+
+
+def test_readme_tables_reads_its_figures_from_the_committed_files(tmp_path):
+    from experiments.docs import readme_tables
+    files = ["summary.json", "paper/summary.json", "sweeps/fair_baseline.jsonl",
+             "sweeps/mujoco_check.jsonl", "sweeps/appendix_table.md"]
+    for name in files:        # a copy of what the generator reads, then changed
+        (tmp_path / "results" / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(os.path.join(HERE, "results", name), tmp_path / "results" / name)
+    assert readme_tables.blocks(tmp_path) == readme_tables.blocks()
+    path = lambda name: tmp_path / "results" / name
+    ours, paper = (json.loads(path(n).read_text()) for n in ("summary.json", "paper/summary.json"))
+    paper["reach"]["darc"]["success"] = 3
+    paper["obstacle"]["settings"]["darc"]["ppo_kw"]["fixed_std"] = 0.2
+    paper["circle"]["settings"]["darc"].update(num_envs=30)
+    paper["circle"]["settings"]["darc"]["ppo_kw"]["rollout_steps"] = 30 * 60
+    ours["circle"]["settings"]["seeds"] = 5
+    ours["obstacle"]["settings"]["cesn"]["ridge"] = 0.3
+    ours["reach"]["settings"]["darc"]["env_kw"]["delta"] = 0.5
+    ours["reach"]["settings"]["darc"]["episodes"] = 30_000
+    ours["reach"]["ppo"]["success"] = 120               # ours' PPO first on reaching
+    for name, summary in (("summary.json", ours), ("paper/summary.json", paper)):
+        path(name).write_text(json.dumps(summary))
+    fair = [json.loads(line) for line in path("sweeps/fair_baseline.jsonl").open()]
+    for row in fair:
+        row["test"] += 2 if (row["config"], row["seed"]) == ("ppo", 0) else 0
+    path("sweeps/fair_baseline.jsonl").write_text("".join(json.dumps(r) + "\n" for r in fair))
+    checks = [json.loads(line) for line in path("sweeps/mujoco_check.jsonl").open()]
+    moved = next(r for r in checks if r["protocol"] == "ours" and r["model"] == "darc")
+    moved["mujoco"]["success"] = moved["pymunk"]["success"] - 2
+    path("sweeps/mujoco_check.jsonl").write_text("".join(json.dumps(r) + "\n" for r in checks))
+    appendix = path("sweeps/appendix_table.md").read_text()
+    for old, new in (("| [1.26, 2.15], ±0.04 |", "| [1.3, 2.15], ±0.05 |"),
+                     ("| obstacle | 303, 53 | 307, 36 |", "| obstacle | 303, 53 | 307, 40 |")):
+        assert old in appendix
+        appendix = appendix.replace(old, new)
+    path("sweeps/appendix_table.md").write_text(appendix)
+    before, after = readme_tables.blocks(), readme_tables.blocks(tmp_path)
+    for name, was, now in (
+            ("results", "2, 4 and 3 seeds, each",
+             "2, 4 and 3 seeds (ours: 2, 4 and 5 seeds), each"),
+            ("results", "ours moves by one target at most", "ours moves by two targets at most"),
+            ("results", "| darc | 77/128 | 0/128 (0) |", "| darc | 77/128 | 3/128 (0) |"),
+            ("results", "this DARC reaches 0/128 and", "this DARC reaches 3/128 and"),
+            ("results", "a fixed std of 0.1 (2 cm of context)", "a fixed std of 0.2 (4 cm of"),
+            ("results", "ours puts DARC first on every task, as the paper does (but its PPO last "
+                        "on every task)", "ours puts DARC first only on the obstacle task and the "
+                                          "circle (but its PPO last on the obstacle task and the"),
+            ("settings", "a fixed std 0.1 falling", "a fixed std 0.2 falling"),
+            ("settings", "(circle: 33 envs × 60)", "(circle: 30 envs × 60)"),
+            ("settings", "ridge 1 (obstacle 0.1)", "ridge 1 (obstacle 0.3)"),
+            ("settings", "(d = 1, obstacle 0.25; circle: set)", "(d = 0.5, obstacle 0.25;"),
+            ("settings", "| 20k / 15k / 6k |", "| 30k / 15k / 6k, PPO 20k / 15k / 6k |"),
+            ("settings", "2 seeds: 7 + 0 /128;", "2 seeds: 9 + 0 /128;"),
+            ("settings", "q2 in [1.26, 2.15], q̇1 ≤ 5.95, so ± 5 % noise is ± 0.04 rad",
+                         "q2 in [1.3, 2.15], q̇1 ≤ 5.95, so ± 5 % noise is ± 0.05 rad"),
+            ("settings", "36 obstacle test targets, not 53", "40 obstacle test targets, not 53")):
+        text = " ".join(after[name].split())         # the prose, its lines joined
+        assert was in " ".join(before[name].split()) and was not in text, was
+        assert now in text, now
+    # --write changes the blocks and nothing else.
+    readme = open(os.path.join(HERE, "README.md")).read()
+    rewritten = readme_tables.write(readme, tmp_path)
+    outside = lambda text: re.sub(r"<!-- readme_tables: .*?<!-- end -->", "", text, flags=re.S)
+    assert rewritten != readme and outside(rewritten) == outside(readme)
+    assert readme_tables.write(rewritten) == readme
+
+
+# ---------------------------------------------------------------------------------------
+# The runner: experiments/runner/ (python darc.py, its settings, its pinned runs)
+# ---------------------------------------------------------------------------------------
+def test_the_paper_protocols_std_falls_from_its_initial_std_over_each_run():
+    # The schedule is a rule the runner resolves after the budget: the quick run's std falls
+    # over the quick run, the full run's over the full run.
+    from experiments.runner.protocols import PAPER_STD
+    for task, quick in ((t, q) for t in PROTOCOLS["paper"] for q in (False, True)):
+        spec = reproduce.run_settings("paper", task, quick=quick)
+        for model in ("darc", "ppo"):
+            steps, k = darc.TASKS[task]["steps"], darc.TASKS[task]["k"]
+            decisions = spec[model]["episodes"] * steps // k
+            agent = ppo.PPO(4, 2, **spec[model]["ppo_kw"])
+            stds = []
+            for steps in (0, decisions // 2, decisions - 1):   # the last: its last rollout's
+                agent.total_steps = steps
+                stds.append(agent.current_std())
+            assert stds[0] == PAPER_STD > stds[1] > stds[2], (task, model)
+            assert np.isclose(stds[2], PAPER_STD / 6, atol=1e-6), (task, model)
+
+
+def test_a_run_into_the_committed_results_is_refused_before_it_trains(capsys):
+    before = {p: os.path.getmtime(os.path.join(HERE, p))
+              for p in ("results/summary.json", "results/paper/summary.json")}
+    # The command as a newcomer types it, in a fresh process: refused, with no traceback.
+    run = subprocess.run([sys.executable, "darc.py", "reach", "--quick", "--models", "cesn",
+                          "--out", "results"], cwd=HERE, capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr[-2000:]
+    assert "committed" in run.stderr and "--overwrite" in run.stderr
+    for out, extra in (("results/", ["--overwrite"]), (os.path.join("results", "paper"), [])):
+        with pytest.raises(SystemExit) as stop:
+            reproduce.main(["reach", "--quick", "--models", "cesn", "--out", out, *extra])
+        assert stop.value.code == 2 and "committed" in capsys.readouterr().err
+    assert before == {p: os.path.getmtime(os.path.join(HERE, p)) for p in before}
+    with pytest.raises(ValueError, match="committed"):
+        reproduce.check_out(os.path.join(HERE, "results"), "ours", full=True, overwrite=False)
+    with pytest.raises(ValueError, match="committed"):   # the paper protocol's run is not ours'
+        reproduce.check_out(os.path.join(HERE, "results"), "paper", full=True, overwrite=True)
+    reproduce.check_out(os.path.join(HERE, "results"), "ours", full=True, overwrite=True)
 
 
 def test_load_trained_reproduces_the_committed_reaching_success(tmp_path):
@@ -1739,117 +1814,6 @@ def test_the_command_refuses_what_a_protocol_lacks_before_anything_runs(tmp_path
         assert not (tmp_path / "refused").exists()
 
 
-def test_the_readmes_figures_are_what_readme_tables_writes_from_results():
-    # Each generated block as `python -m experiments.docs.readme_tables --write` writes it from
-    # results/ (a README that differs: run that, or change the generator, not the README).
-    from experiments.docs import readme_tables
-    readme = open(os.path.join(HERE, "README.md")).read()
-    assert len(readme) <= 10_000
-    assert readme_tables.write(readme) == readme
-    for name, text in readme_tables.blocks().items():
-        assert f"<!-- readme_tables: {name} -->\n{text}\n<!-- end -->\n" in readme
-    with pytest.raises(ValueError, match="settings"):     # a block gone: refused, not skipped
-        readme_tables.write(readme.replace("<!-- readme_tables: settings -->", ""))
-
-
-def test_readme_tables_reads_its_figures_from_the_committed_files(tmp_path):
-    from experiments.docs import readme_tables
-    files = ["summary.json", "paper/summary.json", "sweeps/fair_baseline.jsonl",
-             "sweeps/mujoco_check.jsonl", "sweeps/appendix_table.md"]
-    for name in files:        # a copy of what the generator reads, then changed
-        (tmp_path / "results" / name).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy(os.path.join(HERE, "results", name), tmp_path / "results" / name)
-    assert readme_tables.blocks(tmp_path) == readme_tables.blocks()
-    path = lambda name: tmp_path / "results" / name
-    ours, paper = (json.loads(path(n).read_text()) for n in ("summary.json", "paper/summary.json"))
-    paper["reach"]["darc"]["success"] = 3
-    paper["obstacle"]["settings"]["darc"]["ppo_kw"]["fixed_std"] = 0.2
-    paper["circle"]["settings"]["darc"].update(num_envs=30)
-    paper["circle"]["settings"]["darc"]["ppo_kw"]["rollout_steps"] = 30 * 60
-    ours["circle"]["settings"]["seeds"] = 5
-    ours["obstacle"]["settings"]["cesn"]["ridge"] = 0.3
-    ours["reach"]["settings"]["darc"]["env_kw"]["delta"] = 0.5
-    ours["reach"]["settings"]["darc"]["episodes"] = 30_000
-    ours["reach"]["ppo"]["success"] = 120               # ours' PPO first on reaching
-    for name, summary in (("summary.json", ours), ("paper/summary.json", paper)):
-        path(name).write_text(json.dumps(summary))
-    fair = [json.loads(line) for line in path("sweeps/fair_baseline.jsonl").open()]
-    for row in fair:
-        row["test"] += 2 if (row["config"], row["seed"]) == ("ppo", 0) else 0
-    path("sweeps/fair_baseline.jsonl").write_text("".join(json.dumps(r) + "\n" for r in fair))
-    checks = [json.loads(line) for line in path("sweeps/mujoco_check.jsonl").open()]
-    moved = next(r for r in checks if r["protocol"] == "ours" and r["model"] == "darc")
-    moved["mujoco"]["success"] = moved["pymunk"]["success"] - 2
-    path("sweeps/mujoco_check.jsonl").write_text("".join(json.dumps(r) + "\n" for r in checks))
-    appendix = path("sweeps/appendix_table.md").read_text()
-    for old, new in (("| [1.26, 2.15], ±0.04 |", "| [1.3, 2.15], ±0.05 |"),
-                     ("| obstacle | 303, 53 | 307, 36 |", "| obstacle | 303, 53 | 307, 40 |")):
-        assert old in appendix
-        appendix = appendix.replace(old, new)
-    path("sweeps/appendix_table.md").write_text(appendix)
-    before, after = readme_tables.blocks(), readme_tables.blocks(tmp_path)
-    for name, was, now in (
-            ("results", "2, 4 and 3 seeds, each",
-             "2, 4 and 3 seeds (ours: 2, 4 and 5 seeds), each"),
-            ("results", "ours moves by one target at most", "ours moves by two targets at most"),
-            ("results", "| darc | 77/128 | 0/128 (0) |", "| darc | 77/128 | 3/128 (0) |"),
-            ("results", "this DARC reaches 0/128 and", "this DARC reaches 3/128 and"),
-            ("results", "a fixed std of 0.1 (2 cm of context)", "a fixed std of 0.2 (4 cm of"),
-            ("results", "ours puts DARC first on every task, as the paper does (but its PPO last "
-                        "on every task)", "ours puts DARC first only on the obstacle task and the "
-                                          "circle (but its PPO last on the obstacle task and the"),
-            ("settings", "a fixed std 0.1 falling", "a fixed std 0.2 falling"),
-            ("settings", "(circle: 33 envs × 60)", "(circle: 30 envs × 60)"),
-            ("settings", "ridge 1 (obstacle 0.1)", "ridge 1 (obstacle 0.3)"),
-            ("settings", "(d = 1, obstacle 0.25; circle: set)", "(d = 0.5, obstacle 0.25;"),
-            ("settings", "| 20k / 15k / 6k |", "| 30k / 15k / 6k, PPO 20k / 15k / 6k |"),
-            ("settings", "2 seeds: 7 + 0 /128;", "2 seeds: 9 + 0 /128;"),
-            ("settings", "q2 in [1.26, 2.15], q̇1 ≤ 5.95, so ± 5 % noise is ± 0.04 rad",
-                         "q2 in [1.3, 2.15], q̇1 ≤ 5.95, so ± 5 % noise is ± 0.05 rad"),
-            ("settings", "36 obstacle test targets, not 53", "40 obstacle test targets, not 53")):
-        text = " ".join(after[name].split())         # the prose, its lines joined
-        assert was in " ".join(before[name].split()) and was not in text, was
-        assert now in text, now
-    # --write changes the blocks and nothing else.
-    readme = open(os.path.join(HERE, "README.md")).read()
-    rewritten = readme_tables.write(readme, tmp_path)
-    outside = lambda text: re.sub(r"<!-- readme_tables: .*?<!-- end -->", "", text, flags=re.S)
-    assert rewritten != readme and outside(rewritten) == outside(readme)
-    assert readme_tables.write(rewritten) == readme
-
-@slow
-def test_the_appendix_table_as_committed():
-    # experiments/studies/appendix_table.py's table, as results/sweeps/appendix_table.md holds it
-    # (its --rule part takes minutes: the committed file keeps that run's output).
-    run = subprocess.run([sys.executable, "-m", "experiments.studies.appendix_table"], cwd=HERE,
-                         capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, run.stderr[-2000:]
-    committed = open(os.path.join(HERE, "results", "sweeps", "appendix_table.md")).read()
-    assert committed.startswith(run.stdout)
-
-
-@slow
-def test_the_readmes_own_task_runs_from_another_folder_and_prints_its_numbers(tmp_path):
-    import re
-    readme = open(os.path.join(HERE, "README.md")).read()
-    section = readme[readme.index("## Reuse"):]
-    block = section[section.index("```python\n") + 10:section.index("```\n", 20)]
-    assert len(block.strip().splitlines()) <= 15
-    promised = [float(n) for n in re.findall(r"# (?:the CESN alone|DARC): ([\d.]+) mm", block)]
-    script = block + ('print(f"{darc.tracking_error(darc.load_model(\'my_circle.npz\')'
-                      '.evaluate(goals), mine) * 1000:.1f} mm")\n')
-    (tmp_path / "own.py").write_text(script)
-    for name in ("darc.py", "reacher2d.py", "ppo_numpy.py"):     # the three files alone
-        shutil.copy(os.path.join(HERE, name), tmp_path)
-    run = subprocess.run([sys.executable, "own.py"], cwd=tmp_path, capture_output=True,
-                         text=True, timeout=600, env={**os.environ, "PYTHONPATH": ""})
-    assert run.returncode == 0, run.stderr[-2000:]
-    printed = [float(line.split()[0]) for line in run.stdout.splitlines() if line.endswith(" mm")]
-    assert len(printed) == 3 and printed[2] == printed[1] and printed[1] < printed[0]
-    if PINS_APPLY:
-        assert printed[:2] == promised, run.stdout
-
-
 @slow
 def test_pinned_runs_repeat_exactly(tmp_path):
     def reach(name):
@@ -1952,6 +1916,55 @@ def test_show_settings_prints_every_setting_resolved():
     assert PROTOCOLS["paper"]["obstacle"]["darc"]["episodes"] == 50_000     # left as it is
 
 
+# ---------------------------------------------------------------------------------------
+# The documents: the README and the notebook
+# ---------------------------------------------------------------------------------------
+def test_the_readmes_figures_are_what_readme_tables_writes_from_results():
+    # Each generated block as `python -m experiments.docs.readme_tables --write` writes it from
+    # results/ (a README that differs: run that, or change the generator, not the README).
+    from experiments.docs import readme_tables
+    readme = open(os.path.join(HERE, "README.md")).read()
+    assert len(readme) <= 10_000
+    assert readme_tables.write(readme) == readme
+    for name, text in readme_tables.blocks().items():
+        assert f"<!-- readme_tables: {name} -->\n{text}\n<!-- end -->\n" in readme
+    with pytest.raises(ValueError, match="settings"):     # a block gone: refused, not skipped
+        readme_tables.write(readme.replace("<!-- readme_tables: settings -->", ""))
+
+
+@slow
+def test_the_appendix_table_as_committed():
+    # experiments/studies/appendix_table.py's table, as results/sweeps/appendix_table.md holds it
+    # (its --rule part takes minutes: the committed file keeps that run's output).
+    run = subprocess.run([sys.executable, "-m", "experiments.studies.appendix_table"], cwd=HERE,
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    committed = open(os.path.join(HERE, "results", "sweeps", "appendix_table.md")).read()
+    assert committed.startswith(run.stdout)
+
+
+@slow
+def test_the_readmes_own_task_runs_from_another_folder_and_prints_its_numbers(tmp_path):
+    import re
+    readme = open(os.path.join(HERE, "README.md")).read()
+    section = readme[readme.index("## Reuse"):]
+    block = section[section.index("```python\n") + 10:section.index("```\n", 20)]
+    assert len(block.strip().splitlines()) <= 15
+    promised = [float(n) for n in re.findall(r"# (?:the CESN alone|DARC): ([\d.]+) mm", block)]
+    script = block + ('print(f"{darc.tracking_error(darc.load_model(\'my_circle.npz\')'
+                      '.evaluate(goals), mine) * 1000:.1f} mm")\n')
+    (tmp_path / "own.py").write_text(script)
+    for name in ("darc.py", "reacher2d.py", "ppo_numpy.py"):     # the three files alone
+        shutil.copy(os.path.join(HERE, name), tmp_path)
+    run = subprocess.run([sys.executable, "own.py"], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=600, env={**os.environ, "PYTHONPATH": ""})
+    assert run.returncode == 0, run.stderr[-2000:]
+    printed = [float(line.split()[0]) for line in run.stdout.splitlines() if line.endswith(" mm")]
+    assert len(printed) == 3 and printed[2] == printed[1] and printed[1] < printed[0]
+    if PINS_APPLY:
+        assert printed[:2] == promised, run.stdout
+
+
 @slow
 def test_demo_notebook_runs_headless_and_checks_each_stage_by_hand():
     import nbclient   # from requirements-dev.txt
@@ -1981,6 +1994,7 @@ def test_demo_notebook_runs_headless_and_checks_each_stage_by_hand():
     assert mime.count("image/gif") == 2 and mime.count("image/png") >= 10
     assert len(stored) == 6 and tables() == stored      # the notebook shows today's results/
     assert os.path.getsize(os.path.join(HERE, "demo.ipynb")) <= 1_000_000   # as committed
+
 
 if __name__ == "__main__":
     args = sys.argv[1:]
