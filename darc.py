@@ -88,16 +88,16 @@ class CESN:
         return self.readout(self.update(c, f))
 
     def closed_loop(self):
-        """A copy to drive the arm: its arrays in float32 (a step 2.5x as fast, its rounding 1e-7
-        of the outputs), its own state; fit() stays float64, where the ridge needs the digits."""
+        """A copy that drives the arm, with its own state, in float32: a step 2.5x as fast, its
+        outputs within ~1e-7 (the last bits vary with the batch). fit() stays float64."""
         loop = copy.copy(self)
         for name in "W_x W_c W_f W_b W_out c_center c_half f_center f_half x".split():
             setattr(loop, name, getattr(self, name).astype(np.float32))
         return loop
 
     def fit(self, demos, washout=0, augment=None, copies=10, noise=0.05, seed=0):
-        """Eq. 3 on demos' teacher-forced states after `washout`, and on `copies` copies of noisy
-        feedback (App. A): "paper" keeps their outputs; "relabel" the PD's torques (DART-style)."""
+        """Eq. 3 on the demos' teacher-forced states after `washout`; augment (App. A) adds `copies`
+        with noisy feedback (+-noise x range): "paper" keeps outputs, "relabel" takes the PD's."""
         need(augment in (None, "paper", "relabel") and (augment is None or self.n_feedback),
              f"augment must be None, or 'paper' or 'relabel' with feedback, got {augment!r}")
         def stack(key, n):       # every demonstration's `key` as one (episodes, T, n) array
@@ -110,8 +110,8 @@ class CESN:
         F = stack("feedback", self.n_feedback) if self.n_feedback else None
         CF = C if F is None else np.concatenate([C, F], axis=-1)    # each input's range -> [-1, 1]
         lo, hi, nc = CF.min((0, 1)), CF.max((0, 1)), self.n_context
-        c, h = (hi + lo) / 2, np.maximum((hi - lo) / 2, 1e-3)     # (v - c) / h: the affine map
-        self.c_center, self.c_half, self.f_center, self.f_half = c[:nc], h[:nc], c[nc:], h[nc:]
+        mid, h = (hi + lo) / 2, np.maximum((hi - lo) / 2, 1e-3)   # (v - mid) / h: h the half range
+        self.c_center, self.c_half, self.f_center, self.f_half = mid[:nc], h[:nc], mid[nc:], h[nc:]
         if augment is not None:  # the episodes, then `copies` noisy copies of them
             rng = ppo_numpy.random_stream(seed, AUGMENTATION)
             noisy = F[None] + rng.uniform(-1, 1, (copies,) + F.shape) * noise * (2 * self.f_half)
@@ -167,8 +167,8 @@ ACTIONS = ("context", "offset", "increment")
 ARM_REACH, OFFSET_RANGE = r2d.L1 + r2d.L2, 0.2      # m
 STAY_RADIUS, SUCCESS_RADIUS, COLLISION_PENALTY = 0.005, 0.01, -10.0
 # Each kind's recipe (docs/research.md): the CESN's ridge (0.1 reaches round the obstacle), DARC's
-# and PPO's env and PPO settings (reaching's 2 decisions: Monte Carlo returns, a small initial std;
-# PPO in float32, an update 1.3x as fast as in float64: experiments/studies/profile.py).
+# and PPO's env and PPO settings (reaching's 2 decisions: gamma = lambda = 1, a small initial
+# std; PPO in float32, an update 1.3x as fast as in float64: experiments/studies/profile.py).
 _REACH_PPO = dict(rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3,
                   lr_critic=1e-3, dtype="float32")
 RECIPES = {
@@ -410,7 +410,7 @@ class TaskEnv:
                 "tips": np.array(tips), "q": np.array(qs), "path_length": self.path_length.copy(),
                 "contexts": np.array(contexts if self.cesn is not None else [])}
         if done.any() and self.autoreset:
-            # A goal's success rate, at 0.2 an episode: m ended, s solved: 0.8^m rate + ... s / m.
+            # Per goal, m episodes ended, s solved: success rate <- 0.8^m rate + (1 - 0.8^m) s / m
             n = len(self.goals)
             ended = np.bincount(self.goal_index[done], minlength=n)
             solved = np.bincount(self.goal_index[done], distance[done] < SUCCESS_RADIUS, n)
@@ -463,12 +463,12 @@ class TaskEnv:
         return self._obs(), {}
 
 # -- Evaluation, beside the PD controller, and stage 2's training ----------------------------
-def zero_action(obs):
-    """Action 0 in every env: the CESN alone ("offset", "increment"), or zero torque."""
+def zero_action(obs):    # action 0 in every env: the CESN alone ("offset", "increment"), no torque
     return np.zeros((len(obs), r2d.ACT_DIM))
 
 def evaluate(policy, task, goals, cesn=None, env_kw=None, arms=None):
-    """An episode per goal of policy(obs) -> actions (n, 2) in TaskEnv(**env_kw), its arrays."""
+    """An episode per goal of policy(obs) -> actions (n, 2) in TaskEnv(**env_kw): final_distance,
+    path_length, collision_steps (n,), paths and q (n, steps + 1, 2), contexts (n, steps, 2)."""
     env = TaskEnv(task, goals, len(goals), cesn, autoreset=False, arms=arms, **(env_kw or {}))
     obs, _ = env.reset(options={"goal_indices": np.arange(len(goals))})
     start, infos = {"tips": [env.arms.fingertip[None]], "q": [env.arms.q[None]]}, []
@@ -535,7 +535,7 @@ def train(task, goals, episodes, cesn=None, seed=0, num_envs=64, env_kw=None, pp
     return Model(agent, spec, cesn, env_kw), history
 
 def trained_episodes(agent, episodes, decisions, num_envs):
-    """The episodes agent.learn ends asked for `episodes` (whole updates, whole episodes)."""
+    """How many episodes learn() trains when asked for `episodes` (it runs whole updates)."""
     per_env, updates = agent.rollout_plan(episodes * decisions, num_envs)
     return num_envs * (updates * per_env // decisions)
 
@@ -563,7 +563,7 @@ def search_contexts(task, goals, cesn, phases=4, population=16, iterations=10, s
         steps = iter(np.concatenate([held, np.zeros((len(plans), decisions - phases * hold, 2))],
                                     axis=1).transpose(1, 0, 2))
         return lambda obs: next(steps)
-    for it in range(iterations):
+    for _ in range(iterations):
         noise = rng.standard_normal((n, population, phases, 2))
         noise[:, 0] = 0.0     # the mean itself (at first, the CESN alone) stays a candidate
         plans = np.clip(mean[:, None] + std[:, None] * noise, -1.0, 1.0)     # (n, m, phases, 2)

@@ -1,6 +1,4 @@
-"""PPO with a Gaussian policy in pure NumPy: small, exact (every gradient is checked), and fast.
-
-Single file, imports only numpy, so it can be copied alone into another project.
+"""PPO with a Gaussian policy in one file of NumPy alone (copy it anywhere): small, exact, fast.
 
     agent = PPO(obs_dim, act_dim, seed=0)
     history = agent.learn(env, total_steps=100_000)   # Gymnasium-style env, list or vector env
@@ -17,8 +15,9 @@ The algorithm is Schulman et al. (2017), in two readings chosen by flags of PPO:
       std of a running discounted return and clipped at +-10, linear learning-rate annealing
       and torch.optim.Adam. Where it differs: two Adams, so that the actor and the critic can
       have their own rates (the same as CleanRL's one at equal rates), V(final obs)
-      bootstraps a truncation (CleanRL takes it for a termination), and one set of running
-      statistics over all envs (CleanRL's wrappers keep one per env).
+      bootstraps a truncation (CleanRL takes it for a termination), one set of running
+      statistics over all envs (CleanRL's wrappers: one per env, each episode's final observation
+      in it, the running return restarted only at a termination), and float64 by default.
   PPO-PyTorch's (nikhilbarhate99): returns="normalized_mc" (standardised Monte Carlo returns,
       A = return - V of the rollout), clip_vloss=False, a fixed_std with its schedule
       std_decay, and tanh_mean. Where it differs: orthogonal initial weights, the std lowered
@@ -38,7 +37,7 @@ LOG_2PI = np.log(2 * np.pi)
 def random_stream(seed, k):
     """Stream k of a seed (SeedSequence(seed).spawn(k + 1)[k]), independent of its other streams
     and of default_rng(seed): PPO's initial weights are stream 0, its samples (actions,
-    minibatch orders) stream 1, so that one changes without moving the other; darc.py's 2-4."""
+    minibatch orders) stream 1, so that one changes without moving the other; darc.py's 2-5."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(k,)))
 
 
@@ -213,8 +212,8 @@ class PPO:
       clip            PPO ratio clip epsilon                                [0.1, 0.3]
       ent_coef        entropy bonus coefficient                             [0, 0.01]
       vf_coef         value loss coefficient                                [0.5, 1]
-      clip_vloss      clip the value loss as CleanRL does: V moves at most `clip` from the
-                      rollout's value, the loss the larger of the clipped and the unclipped
+      clip_vloss      CleanRL's value clip: the loss the larger of (V - R)^2 and
+                      (V_old + clip(V - V_old, -clip, clip) - R)^2
       lr_actor        Adam learning rate of the actor (and log std)         [1e-5, 1e-3]
       lr_critic       Adam learning rate of the critic                      [1e-5, 1e-3]
       anneal_lr       decay both learning rates linearly to zero
@@ -339,8 +338,8 @@ class PPO:
         pg_loss = -np.mean(np.minimum(ratio * adv, clipped * adv))
         v_err = v[:, 0] - ret
         if self.clip_vloss:
-            # CleanRL's: the larger loss of V and of V kept within clip of the rollout's value;
-            # the gradient the larger one's (the clipped one's only inside the clip range).
+            # CleanRL's: the larger loss of V and of V clipped to within clip of the rollout's;
+            # the gradient flows through the larger (the clipped one has none where it binds).
             moved = np.clip(v[:, 0] - old_val, -self.clip, self.clip)
             clipped_err = old_val + moved - ret
             larger = v_err ** 2 >= clipped_err ** 2
@@ -398,7 +397,7 @@ class PPO:
                 batches = [order[i:i + size] for i in range(0, n, size)]
             for idx in batches:
                 a = adv[idx]
-                if self.returns != "normalized_mc":    # PPO-PyTorch standardises the returns
+                if self.returns != "normalized_mc":    # CleanRL's (PPO-PyTorch's: the returns)
                     a = (a - a.mean()) / (a.std(ddof=1) + 1e-8)   # torch's std: unbiased
                 loss, s = self.loss_and_grad(obs[idx], act[idx], logp[idx], a, ret[idx],
                                              val[idx])
@@ -567,8 +566,8 @@ class PPO:
                                      f"{dst.shape}")
                 dst[...] = data[name]
             if old:
-                agent.obs_rms.count, agent.ret_rms.var = float(data["obs_count"]), float(
-                    data["ret_var"])
+                agent.obs_rms.count = float(data["obs_count"])
+                agent.ret_rms.var = float(data["ret_var"])
                 return agent
             n = json.loads(str(data["numbers"]))
             agent.obs_rms.count, agent.ret_rms.count = n["obs_count"], n["ret_count"]

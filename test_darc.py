@@ -1558,7 +1558,7 @@ def test_the_docstring_example_runs_in_a_folder_of_the_three_files_and_prints_it
     import re
     import textwrap
     doc = darc.__doc__
-    example = textwrap.dedent(doc[doc.index("    import os"):doc.index("\n\nThe reproduction")])
+    example = textwrap.dedent(doc[doc.index("    import os"):])
     promised = [int(n) for n in re.findall(r"# (?:the CESN alone|DARC): (\d+) of the 64", example)]
     assert len(promised) == 2
     for name in ("darc.py", "reacher2d.py", "ppo_numpy.py"):
