@@ -166,11 +166,11 @@ TASKS = {
 ACTIONS = ("context", "offset", "increment")
 ARM_REACH, OFFSET_RANGE = r2d.L1 + r2d.L2, 0.2      # m
 STAY_RADIUS, SUCCESS_RADIUS, COLLISION_PENALTY = 0.005, 0.01, -10.0
-# Each kind's recipe (docs/research.md): the CESN's ridge (0.1 reaches round the obstacle), DARC's
-# and PPO's env and PPO settings (reaching's 2 decisions: gamma = lambda = 1, a small initial
-# std; PPO in float32, an update 1.3x as fast as in float64: experiments/studies/profile.py).
-_REACH_PPO = dict(rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3,
-                  lr_critic=1e-3, dtype="float32")
+# Each kind's recipe (docs/research.md): the CESN's ridge, DARC's and PPO's env and PPO settings
+# (reaching: gamma = lambda = 1), PPO in float32 without the value clip (studies/value_clip.py).
+_PPO = dict(dtype="float32", clip_vloss=False)
+_REACH_PPO = dict(_PPO, rollout_steps=256, epochs=30, gamma=1.0, gae_lambda=1.0, lr_actor=1e-3,
+                  lr_critic=1e-3)
 RECIPES = {
     "reaching": dict(cesn=dict(ridge=1.0), darc=dict(
         env_kw=dict(action="increment", delta=1.0, time_left=True, focus=0.9),
@@ -178,11 +178,11 @@ RECIPES = {
         env_kw=dict(time_left=True, focus=0.75), ppo_kw=dict(_REACH_PPO, init_log_std=-4.0))),
     "obstacle": dict(cesn=dict(ridge=0.1), darc=dict(
         env_kw=dict(action="increment", delta=0.25, time_left=True, focus=0.75),
-        ppo_kw=dict(init_log_std=-2.0, dtype="float32")), ppo=dict(
-        env_kw=dict(time_left=True, focus=0.75), ppo_kw=dict(init_log_std=-4.0, dtype="float32"))),
+        ppo_kw=dict(_PPO, init_log_std=-2.0)), ppo=dict(
+        env_kw=dict(time_left=True, focus=0.75), ppo_kw=dict(_PPO, init_log_std=-4.0))),
     "tracking": dict(cesn=dict(ridge=1.0), darc=dict(
-        env_kw=dict(action="offset"), ppo_kw=dict(init_log_std=-3.0, dtype="float32")), ppo=dict(
-        env_kw={}, ppo_kw=dict(init_log_std=-1.5, dtype="float32"))),
+        env_kw=dict(action="offset"), ppo_kw=dict(_PPO, init_log_std=-3.0)), ppo=dict(
+        env_kw={}, ppo_kw=dict(_PPO, init_log_std=-1.5))),
 }
 
 def kind(task):

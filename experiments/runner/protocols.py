@@ -62,7 +62,8 @@ def scaled_std(s0, decisions):
 # Ours is darc.py's own recipe for each kind of task (darc.RECIPES: the CESN's ridge, TaskEnv's
 # options and the PPO settings of DARC and of PPO on torques); the protocol adds only its seeds,
 # the search, the budgets and PPO acting every step (ppo_k1, a task of k = 1 with a wide std).
-PPO_K1 = dict(env_kw=dict(time_left=True), ppo_kw=dict(init_log_std=-0.5, dtype="float32"))
+PPO_K1 = dict(env_kw=dict(time_left=True), ppo_kw=dict(init_log_std=-0.5, dtype="float32",
+                                                       clip_vloss=False))
 
 PROTOCOLS = {
     "paper": {
