@@ -16,7 +16,7 @@ experiments/runner/. Beside reacher2d.py and ppo_numpy.py it runs alone:
     alone = darc.evaluate(darc.zero_action, "reach", goals, cesn=cesn)
     print(darc.score(alone, "reach"))                        # the CESN alone: 9 of the 64
     model, history = darc.train("reach", goals, 3_000, cesn=cesn)               # stage 2
-    print(darc.score(model.evaluate(goals), "reach"))        # DARC: 22 of the 64
+    print(darc.score(model.evaluate(goals), "reach"))        # DARC: 34 of the 64
     model.save("reach_darc.npz")      # one file: darc.load_model("reach_darc.npz").evaluate(goals)
 """
 import copy
