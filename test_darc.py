@@ -1,4 +1,4 @@
-"""Tests for darc-numpy: `python test_darc.py` (45-70 s on a 2-core AMD EPYC); `python
+"""Tests for darc-numpy: `python test_darc.py` (about 45 s on a 2-core AMD EPYC); `python
 test_darc.py --slow` adds the end-to-end runs (the command line, both protocols, the notebook,
 the committed reaching run repeated bit for bit; 8-11 min in all). `pytest test_darc.py` works
 too (DARC_SLOW_TESTS=1 for the slow ones). The tests follow the code's layers, a section each:

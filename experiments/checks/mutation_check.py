@@ -2,7 +2,7 @@
 which fast tests catch it: each mutation below must fail at least one test of
 `python test_darc.py` on any x86-64 machine (no golden number needed).
 
-    python -m experiments.checks.mutation_check
+    python -m experiments.checks.mutation_check [WORD ...]    # only the mutations naming a WORD
 
 Each mutation is one text replacement in a copy of the project (in a temporary folder); the
 fast tests run there, and the failing ones are printed. A mutation that no test catches is
@@ -91,7 +91,7 @@ if __name__ == "__main__":
         broken = failing_tests(None, project)     # fail without a mutation: not a catch
         if broken:
             print(f"failing without a mutation, left out: {', '.join(broken)}")
-        for name in MUTATIONS:
+        for name in [m for m in MUTATIONS if not sys.argv[1:] or any(w in m for w in sys.argv[1:])]:
             caught = [t for t in failing_tests(name, project) if t not in broken]
             print(f"| {name} | {', '.join(f'`{t}`' for t in caught) or 'NOT CAUGHT'} |",
                   flush=True)

@@ -24,7 +24,7 @@ Every step below runs the project's own code: `reacher2d.py` (the arm), `ppo_num
 `darc.py` (the method) and `experiments/` (the reproduction). Nothing is trained here but in
 section 8: the tables, curves and trajectories come from the committed runs (`results/` for `python
 darc.py`, `results/paper/` for `python darc.py --protocol paper`). On a 2-core AMD EPYC,
-`python darc.py --quick` trains all three tasks in 80-95 s, and "Run all" here takes 50-60 s,
+`python darc.py --quick` trains all three tasks in about 80 s, and "Run all" here takes 50-60 s,
 most of it section 8, which trains DARC on a new task. The README's "Words" explains the
 project's terms (test and held-out targets, the search, relabelled augmentation).
 ''')
@@ -174,12 +174,13 @@ code(r'''
 goal = sets["test"][3:4]
 arm = r2d.Reacher2DVec(1)
 arm.reset(options={"target": goal})
-cesn.reset(1)
+loop = cesn.closed_loop()                       # the CESN in float32, as TaskEnv drives the arm
+loop.reset(1)
 tips = [arm.fingertip[0]]
 for step in range(darc.TASKS["reach"]["steps"]):
     c = goal                                    # the context: here the target itself
     f = np.hstack([arm.q, arm.qdot])            # the feedback: the arm's joint angles and speeds
-    y = cesn.step(c, f)                         # Eq. 1-2, then Eq. 4: y = (tip x, tip y, u1, u2)
+    y = loop.step(c, f)                         # Eq. 1-2, then Eq. 4: y = (tip x, tip y, u1, u2)
     torque = np.clip(y[:, 2:4], -1.0, 1.0)      # the CESN's torque outputs drive the arm
     arm.step(torque)
     tips.append(arm.fingertip[0])
@@ -283,7 +284,7 @@ log_prob = lambda z, log_std: np.sum(-0.5 * z ** 2 - log_std - 0.5 * np.log(2 * 
 logp_old = log_prob(eps, agent.log_std)
 adv = reward - agent.value(obs)                # a one-step advantage, r - V(s) ...
 adv = (adv - adv.mean()) / (adv.std(ddof=1) + 1e-8)   # ... normalised as PPO.update does
-ret = reward
+ret, val = reward, agent.value(obs)             # the critic's targets, and its values (the clip's)
 
 def clipped_objective(logp_new):
     rho = np.exp(logp_new - logp_old)
@@ -291,7 +292,7 @@ def clipped_objective(logp_new):
 
 z = (act - agent.mean(x)[0]) / np.exp(agent.log_std)
 by_hand, rho = clipped_objective(log_prob(z, agent.log_std))
-_, stats = agent.loss_and_grad(x, act, logp_old, adv, ret)
+_, stats = agent.loss_and_grad(x, act, logp_old, adv, ret, val)
 print(f"before the step: L_CLIP {by_hand:.3e} by hand, {stats['pg_loss']:.3e} in ppo_numpy (rho = 1)")
 assert np.isclose(by_hand, stats["pg_loss"]) and np.allclose(rho, 1)
 # dL/dlog_std by hand: at rho = 1 the loss is -mean(rho A) and dlog pi/dlog_std = z^2 - 1.
@@ -307,7 +308,7 @@ agent.apply_gradients()
 assert np.allclose(agent.log_std, expected)
 z = (act - agent.mean(x)[0]) / np.exp(agent.log_std)
 after, rho = clipped_objective(log_prob(z, agent.log_std))
-_, stats = agent.loss_and_grad(x, act, logp_old, adv, ret)
+_, stats = agent.loss_and_grad(x, act, logp_old, adv, ret, val)
 print(f"gradient norm {norm:.3f}; after one step the log std is {np.round(expected, 4)}: "
       f"L_CLIP {after:.3e} by hand, {stats['pg_loss']:.3e} in ppo_numpy; rho from "
       f"{rho.min():.4f} to {rho.max():.4f}")

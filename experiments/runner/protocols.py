@@ -114,8 +114,8 @@ PROTOCOLS = {
 # cesn,darc,ppo`, N = 6,144, 3,072, 2,432): reaching DARC 44/64 after 3,072 episodes (the CESN
 # alone 12/64), the obstacle task 60/64 after 1,280 (41/64), the circle 8.5 mm after 1,216
 # (10.5 mm). A run of that budget anneals its learning rates sooner, so `python darc.py --quick`
-# ends lower (measured at commit c94f7fc): DARC 24/64, 44/64 and 8.37 mm, PPO on torques 1/64,
-# 0/64 and 49.59 mm. The search is a small one.
+# ends lower (measured at commit 46e46d0): DARC 24/64, 54/64 and 8.55 mm, PPO on torques 1/64,
+# 0/64 and 46.24 mm. The search is a small one.
 QUICK = dict(seeds=1, episodes={"reach": 3072, "obstacle": 1280, "circle": 1216},
              search=dict(population=4, iterations=2))
 TRAINED = ("darc", "ppo", "ppo_k1")

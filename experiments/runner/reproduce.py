@@ -514,7 +514,7 @@ def main(argv=None):
     parser.add_argument("--models", help=f"comma-separated, from {','.join(MODELS)} (default: "
                         f"the protocol's, without {','.join(ON_REQUEST)})")
     parser.add_argument("--quick", action="store_true", help="one seed at a small budget: "
-                        "the quick start (80-95 s on a 2-core AMD EPYC)")
+                        "the quick start (about 80 s on a 2-core AMD EPYC)")
     parser.add_argument("--seeds", type=int, help="training seeds per model")
     parser.add_argument("--episodes", type=int, help="training episodes per run")
     parser.add_argument("--out", help="directory for summary.json, the models and the "
