@@ -13,6 +13,7 @@ import argparse
 import functools
 import json
 import os
+import platform
 import time
 from collections import Counter, defaultdict
 
@@ -185,11 +186,7 @@ def profile(task, updates, episodes, seed=0):
 
 def machine():
     """The CPU, its cores, NumPy and its BLAS, and the numeric pins this process runs with."""
-    with open("/proc/cpuinfo") as f:      # Linux, as the project's machines: the first CPU's
-        c = dict(map(str.strip, line.split(":", 1)) for line in f.read().split("\n\n")[0]
-                 .splitlines() if ":" in line)
-    cpu = (f"{c['model name']} (family {c['cpu family']}, model {c['model']}"
-           f"{', has AVX-512' * ('avx512f' in c['flags'].split())})")
+    cpu = f"{platform.processor() or platform.machine()} ({platform.system()})"
     env = reproduce.numeric_environment()
     return {"cpu": cpu, "cores": os.cpu_count(), "pins": env["env"],   # blas: np.show_config
             **{k: env[k] for k in ("numpy", "blas", "pymunk", "simd")}}
